@@ -1,0 +1,61 @@
+"""``wlplan``: the command-line face of the engine.
+
+Each sub-command lives in its own module under ``engine/commands`` and exposes
+``register(subparsers)``; heavy imports happen inside the command so that
+``wlplan --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+from models.errors import InputError
+
+# Sub-command modules, in the order ``--help`` lists them.
+_COMMANDS = (
+    "engine.commands.demo",
+    "engine.commands.simulate",
+    "engine.commands.pile",
+    "engine.commands.vturn",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="wlplan", description="Planning engine for autonomous wheel-loader loading cycles."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in _COMMANDS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue  # a command whose module is not in this build
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    # Ray reads these at import; set them before any command can import it.
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"wlplan {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except FileNotFoundError as exc:
+        print(f"wlplan {args.command}: error: file not found: {exc.filename}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"wlplan {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Sub-commands of the ``wlplan`` CLI, one module each (see ``engine.cli``)."""

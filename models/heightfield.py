@@ -1,0 +1,99 @@
+"""The pile state: a heightfield on a regular 0.1 m grid (SPEC §1)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from models.errors import InputError
+
+CELL = 0.1  # m, grid spacing of every heightfield (SPEC §1)
+
+
+@dataclass(frozen=True)
+class Heightfield:
+    """A validated pile state.
+
+    ``z[iy, ix]`` is the soil height above flat ground at the centre of the cell
+    whose world position is ``origin + (ix, iy) * cell``.
+    """
+
+    z: np.ndarray  # [ny, nx] float32, metres above ground, finite and >= 0
+    origin: tuple[float, float]  # world (x, y) of the centre of cell [0, 0], metres
+    cell: float = CELL  # metres
+
+    def __post_init__(self) -> None:
+        z = np.asarray(self.z)
+        if z.ndim != 2:
+            raise InputError(f"heightfield must be 2-D [ny, nx], got shape {z.shape}")
+        if min(z.shape) < 2:
+            raise InputError(f"heightfield must be at least 2x2 cells, got shape {z.shape}")
+        if not np.issubdtype(z.dtype, np.number) or np.issubdtype(z.dtype, np.complexfloating):
+            raise InputError(f"heightfield must hold real numbers, got dtype {z.dtype}")
+        bad = ~np.isfinite(z)
+        if bad.any():
+            iy, ix = np.argwhere(bad)[0]
+            raise InputError(
+                f"heightfield has {int(bad.sum())} non-finite cells (first at iy={iy}, ix={ix})"
+            )
+        if (z < 0).any():
+            iy, ix = np.argwhere(z < 0)[0]
+            raise InputError(
+                f"heightfield has negative heights (min {float(z.min()):.4g} m at iy={iy}, ix={ix})"
+            )
+        if not (np.isfinite(self.origin[0]) and np.isfinite(self.origin[1])):
+            raise InputError(f"heightfield origin must be finite, got {self.origin}")
+        if not self.cell > 0:
+            raise InputError(f"cell size must be positive, got {self.cell}")
+        z = np.ascontiguousarray(z, dtype=np.float32)
+        z.flags.writeable = False  # a state is a value: copies change, states do not
+        object.__setattr__(self, "z", z)
+        object.__setattr__(self, "origin", (float(self.origin[0]), float(self.origin[1])))
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.z.shape
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) of the map's outer cell edges, metres."""
+        ny, nx = self.z.shape
+        h = self.cell / 2
+        x0, y0 = self.origin
+        return (x0 - h, x0 + (nx - 1) * self.cell + h, y0 - h, y0 + (ny - 1) * self.cell + h)
+
+    def contains(self, x: float, y: float, margin: float = 0.0) -> bool:
+        """True when (x, y) lies on the map at least ``margin`` metres from its border."""
+        x_min, x_max, y_min, y_max = self.extent
+        return (x_min + margin <= x <= x_max - margin) and (y_min + margin <= y <= y_max - margin)
+
+    def volume(self) -> float:
+        """Soil volume on the map, m³ (float64 sum: float32 would lose ~1e-4 of it)."""
+        return float(self.z.sum(dtype=np.float64)) * self.cell * self.cell
+
+    def with_z(self, z: np.ndarray) -> Heightfield:
+        """The same grid holding new heights (validated)."""
+        return Heightfield(z, self.origin, self.cell)
+
+    def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
+        """World x [nx] and y [ny] of the cell centres, metres."""
+        ny, nx = self.z.shape
+        return (self.origin[0] + self.cell * np.arange(nx), self.origin[1] + self.cell * np.arange(ny))
+
+
+def check_pose(hf: Heightfield, pose, *, margin: float = 0.0, what: str = "dig pose") -> tuple:
+    """Validate a pose (x, y, θ) [m, m, rad] against the map; return it as floats."""
+    try:
+        x, y, th = (float(v) for v in pose)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be three numbers (x, y, theta), got {pose!r}") from None
+    if not all(np.isfinite((x, y, th))):
+        raise InputError(f"{what} must be finite, got ({x}, {y}, {th})")
+    if not hf.contains(x, y, margin):
+        x_min, x_max, y_min, y_max = hf.extent
+        raise InputError(
+            f"{what} ({x:.2f}, {y:.2f}) is off the map or within {margin:.1f} m of its border "
+            f"(map x {x_min:.1f}..{x_max:.1f} m, y {y_min:.1f}..{y_max:.1f} m)"
+        )
+    return x, y, th
