@@ -79,7 +79,8 @@ class Heightfield:
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """World x [nx] and y [ny] of the cell centres, metres."""
         ny, nx = self.z.shape
-        return (self.origin[0] + self.cell * np.arange(nx), self.origin[1] + self.cell * np.arange(ny))
+        x = self.origin[0] + self.cell * np.arange(nx)
+        return x, self.origin[1] + self.cell * np.arange(ny)
 
 
 def check_pose(hf: Heightfield, pose, *, margin: float = 0.0, what: str = "dig pose") -> tuple:

@@ -16,7 +16,7 @@ from models.scenario import MAP_X, MAP_Y
 # the pile corners that tests and users can dig at.
 PILE_HEIGHT = 1.8  # m (SPEC §2)
 FACE_ANGLE_DEG = 30.0  # degrees, all four faces (SPEC §2 fixes the front one)
-TOE_X = (-9.0, 12.0)  # m, x extent of the pile's footprint at ground level
+TOE_X = (-6.0, 12.0)  # m, x extent of the pile's footprint at ground level
 TOE_Y = (1.0, 10.0)  # m, y extent; the front toe runs along y = 1.0 m
 
 # Perlin noise (Perlin 1985), two octaves. Amplitude and scale are chosen so the

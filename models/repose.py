@@ -48,21 +48,47 @@ def relax(
     conserved exactly up to float64 rounding; cells outside ``z`` take no part.
     ``omega`` in [1, 2) over-relaxes each pair move (SOR): 1.8 needs ~5x fewer
     sweeps than 1.0 on a collapsing 1 m wall and ends at the same repose bound.
+    Uses the compiled kernel when Numba is importable, else the NumPy one; both
+    visit the same pairs in the same order.
     """
     if not 1.0 <= omega < 2.0:
         raise ValueError(f"omega must be in [1, 2), got {omega}")
+    if _relax_compiled is None:
+        return relax_numpy(z, cell=cell, angle_deg=angle_deg, tol=tol, omega=omega,
+                           max_sweeps=max_sweeps)
     z = np.array(z, dtype=np.float64)
     if min(z.shape) < 2:
         return z, 0
     tan = math.tan(math.radians(angle_deg))
+    return z, int(_relax_compiled(z, cell, tan, tol, omega, max_sweeps))
+
+
+def relax_numpy(
+    z: np.ndarray,
+    *,
+    cell: float,
+    angle_deg: float = REPOSE_ANGLE_DEG,
+    tol: float = 1e-3,
+    omega: float = 1.8,
+    max_sweeps: int = 2000,
+) -> tuple[np.ndarray, int]:
+    """The plain NumPy path of :func:`relax` (same arguments and result)."""
+    z = np.array(z, dtype=np.float64)
+    if min(z.shape) < 2:
+        return z, 0
+    tan = math.tan(math.radians(angle_deg))
+    ny, nx = z.shape
+    box = (0, ny, 0, nx)  # rows/cols still active; shrinks to the collapsing front
     for sweep in range(1, max_sweeps + 1):
+        y0, y1, x0, x1 = box
+        view = z[y0:y1, x0:x1]
+        before = view.copy()
         worst = 0.0
         for direction in ("E", "N", "NE", "NW"):
             for parity in (0, 1):
-                a, b, dist = _pairs(z, direction, parity)
+                a, b, dist = _pairs(view, direction, parity)
                 diff = a - b
-                thr = dist * cell * tan
-                excess = np.abs(diff) - thr
+                excess = np.abs(diff) - dist * cell * tan
                 m = float(excess.max(initial=0.0))
                 if m <= 0.0:
                     continue
@@ -72,6 +98,18 @@ def relax(
                 b += f
         if worst <= tol:
             return z, sweep
+        rows = np.flatnonzero((view != before).any(axis=1))
+        cols = np.flatnonzero((view != before).any(axis=0))
+        # Only pairs touching a changed cell can gain excess, and within one sweep a
+        # change travels at most one cell per sub-pass (8), hence the margin of 10.
+        # Even starts keep the red/black pairing of the full grid, so the result
+        # equals the compiled kernel's.
+        box = (
+            max(y0 + int(rows[0]) - 10, 0) & ~1,
+            min(y0 + int(rows[-1]) + 11, ny),
+            max(x0 + int(cols[0]) - 10, 0) & ~1,
+            min(x0 + int(cols[-1]) + 11, nx),
+        )
     return z, max_sweeps
 
 
@@ -81,14 +119,55 @@ def max_slope(z: np.ndarray, *, cell: float) -> np.ndarray:
     This is the slope that :func:`relax` bounds by tan θ_repose.
     """
     z = np.asarray(z, dtype=np.float64)
+    ny, nx = z.shape
     s = np.zeros_like(z)
     for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
         dist = cell * math.hypot(dx, dy)
-        a = z[: z.shape[0] - dy, max(0, -dx) : z.shape[1] - max(0, dx)]
-        b = z[dy:, max(0, dx) : z.shape[1] - max(0, -dx) if dx < 0 else None]
-        g = np.abs(a - b) / dist
-        sa = s[: z.shape[0] - dy, max(0, -dx) : z.shape[1] - max(0, dx)]
-        sb = s[dy:, max(0, dx) : z.shape[1] - max(0, -dx) if dx < 0 else None]
-        np.maximum(sa, g, out=sa)
-        np.maximum(sb, g, out=sb)
+        ia = (slice(0, ny - dy), slice(max(0, -dx), nx - max(0, dx)))
+        ib = (slice(dy, ny), slice(max(0, dx), nx - max(0, -dx)))
+        g = np.abs(z[ia] - z[ib]) / dist
+        np.maximum(s[ia], g, out=s[ia])
+        np.maximum(s[ib], g, out=s[ib])
     return s
+
+
+def _compile():
+    """The Numba kernel of :func:`relax`, or None where Numba is not installed."""
+    try:
+        import numba
+    except ImportError:
+        return None
+
+    @numba.njit(cache=True)
+    def kernel(z, cell, tan, tol, omega, max_sweeps):  # pragma: no cover - compiled
+        ny, nx = z.shape
+        half = 0.5 * omega
+        for sweep in range(1, max_sweeps + 1):
+            worst = 0.0
+            for d in range(4):  # E, N, NE, NW as in _pairs
+                di = 0 if d == 0 else 1
+                dj = 1 if d == 0 else (0 if d == 1 else (1 if d == 2 else -1))
+                thr = cell * tan * (1.0 if d < 2 else math.sqrt(2.0))
+                for p in range(2):
+                    if d == 0:
+                        i0, i1, istep, j0, j1, jstep = 0, ny, 1, p, nx - 1, 2
+                    else:
+                        i0, i1, istep = p, ny - 1, 2
+                        j0, j1, jstep = (1 if dj < 0 else 0), (nx - 1 if dj > 0 else nx), 1
+                    for i in range(i0, i1, istep):
+                        for j in range(j0, j1, jstep):
+                            diff = z[i, j] - z[i + di, j + dj]
+                            e = abs(diff) - thr
+                            if e > 0.0:
+                                worst = max(worst, e)
+                                f = math.copysign(e * half, diff)
+                                z[i, j] -= f
+                                z[i + di, j + dj] += f
+            if worst <= tol:
+                return sweep
+        return max_sweeps
+
+    return kernel
+
+
+_relax_compiled = _compile()

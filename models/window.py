@@ -1,0 +1,110 @@
+"""``cutout`` / ``replace``: heading-aligned local windows of the global heightfield (paper §4.1).
+
+Window frame: row ``i`` runs forward along the dig heading, column ``j`` runs
+across it from the machine's right to its left. Cell (i, j) has its centre at
+local ``u = -back + (i + 0.5)·cell`` (forward) and ``v = -side/2 + (j + 0.5)·cell``
+(left), i.e. at world ``x_dig + u·(cos θ, sin θ) + v·(-sin θ, cos θ)``.
+
+Where the dig point sits:
+
+* Φ window (52×52 over 5.2 m): ``back = 1.2 m``, so the dig point is on the
+  boundary between rows 11 and 12, and between columns 25 and 26 (centred
+  across). The window reaches 4.0 m into the pile: the bucket's cut (≤ 3 m) and
+  the slope that collapses into it.
+* ψ window (36×36 over 3.6 m): ``back = 0.6 m``, the dig point between rows 5
+  and 6 and between columns 17 and 18; the window reaches 3.0 m ahead, the
+  soil the bucket can reach.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from models.heightfield import Heightfield, check_pose
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """Size and placement of a local window (paper §4.1)."""
+
+    n: int  # cells per side
+    side: float  # m, side length
+    back: float  # m of window behind the dig point along the heading
+
+    @property
+    def cell(self) -> float:
+        return self.side / self.n
+
+
+PHI_WINDOW = WindowSpec(n=52, side=5.2, back=1.2)  # pile-state predictor Φ
+PSI_WINDOW = WindowSpec(n=36, side=3.6, back=0.6)  # performance predictor ψ
+
+
+def _local_to_pixel(hf: Heightfield, pose, spec: WindowSpec) -> np.ndarray:
+    """2×3 affine map from window pixel (j, i) to global pixel (col, row)."""
+    x, y, th = pose
+    c, s = np.cos(th), np.sin(th)
+    k = spec.cell / hf.cell
+    # World point of window pixel (j, i): p0 + i·k·f + j·k·l, with f forward, l left.
+    u0, v0 = -spec.back + spec.cell / 2, -spec.side / 2 + spec.cell / 2
+    px = (x + u0 * c - v0 * s - hf.origin[0]) / hf.cell
+    py = (y + u0 * s + v0 * c - hf.origin[1]) / hf.cell
+    return np.array([[-s * k, c * k, px], [c * k, s * k, py]], dtype=np.float64)
+
+
+def cutout(hf: Heightfield, pose, spec: WindowSpec = PSI_WINDOW) -> np.ndarray:
+    """The local window at ``pose`` (x m, y m, θ rad), [n, n] float32 metres.
+
+    Bilinear resampling (OpenCV); the world outside the map reads as flat ground.
+    """
+    pose = check_pose(hf, pose)
+    m = _local_to_pixel(hf, pose, spec)
+    return cv2.warpAffine(
+        hf.z, m, (spec.n, spec.n),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0,
+    )
+
+
+def cutout_batch(hf: Heightfield, poses: np.ndarray, spec: WindowSpec = PSI_WINDOW) -> np.ndarray:
+    """Windows for many poses [B, 3] of one heightfield, [B, n, n] float32."""
+    out = np.empty((len(poses), spec.n, spec.n), np.float32)
+    for b, pose in enumerate(poses):
+        out[b] = cutout(hf, pose, spec)
+    return out
+
+
+def replace(
+    hf: Heightfield, pose, window: np.ndarray, spec: WindowSpec = PHI_WINDOW
+) -> Heightfield:
+    """Write a predicted local window [n, n] (metres) back into the heightfield at ``pose``.
+
+    Only the *change* against the current window is resampled onto the global
+    grid, so an unchanged window leaves the map exactly as it was and detail finer
+    than the window's resampling survives. The global change is corrected to the
+    window's volume change, then heights are clipped at the ground.
+    """
+    pose = check_pose(hf, pose)
+    window = np.asarray(window, dtype=np.float32)
+    if window.shape != (spec.n, spec.n):
+        raise ValueError(f"window must be {spec.n}x{spec.n}, got {window.shape}")
+    if not np.isfinite(window).all():
+        raise ValueError("window holds non-finite heights")
+    delta_local = window - cutout(hf, pose, spec)
+    if not delta_local.any():
+        return hf
+    m = cv2.invertAffineTransform(_local_to_pixel(hf, pose, spec))
+    ny, nx = hf.shape
+    delta = cv2.warpAffine(
+        delta_local, m, (nx, ny),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_CONSTANT, borderValue=0.0,
+    ).astype(np.float64)
+    want = float(delta_local.sum(dtype=np.float64)) * spec.cell**2 / hf.cell**2
+    mag = np.abs(delta)
+    if mag.sum() > 0:
+        delta += (want - delta.sum()) * mag / mag.sum()
+    return hf.with_z(np.maximum(hf.z + delta, 0.0).astype(np.float32))

@@ -1,0 +1,84 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+
+def wlplan(*args, cwd=None):
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    return subprocess.run(
+        [sys.executable, "-m", "engine.cli", *args], capture_output=True, text=True, env=env,
+        cwd=cwd, timeout=300,
+    )
+
+
+def test_simulate_json_balances_volume():
+    r = wlplan("simulate", "--seed", "0", "--candidate", "3", "--json")
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    v = out["volume_m3"]
+    assert abs(v["pile_before"] - v["pile_after"] - v["bucket"]) < 1e-6
+    assert out["mass_kg"] == pytest.approx(v["bucket"] * 1727.0)
+
+
+def test_simulate_prints_a_table():
+    r = wlplan("simulate", "--dig", "0", "1.2", "90", "--action", "0.5", "0.5", "0.5", "0.5")
+    assert r.returncode == 0, r.stderr
+    assert "M " in r.stdout and "balance" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["simulate", "--dig", "100", "0", "90"], "off the map"),
+        (["simulate", "--dig", "nan", "0", "90"], "finite"),
+        (["simulate", "--action", "2", "0", "0", "0"], "[0, 1]"),
+        (["simulate", "--candidate", "99"], "does not exist"),
+        (["simulate", "--pile", "missing.npy"], "not found"),
+        (["pile", "--out", "x.jpg"], ".png"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(args, message, tmp_path):
+    r = wlplan(*args, cwd=tmp_path)
+    assert r.returncode == 2
+    assert message in r.stderr
+    assert "Traceback" not in r.stderr
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_bad_pile_files(tmp_path):
+    np.save(tmp_path / "small.npy", np.zeros((10, 10)))
+    bad = np.zeros((180, 320))
+    bad[3, 3] = np.nan
+    np.save(tmp_path / "nan.npy", bad)
+    r = wlplan("simulate", "--pile", str(tmp_path / "small.npy"))
+    assert r.returncode == 2 and "shape (10, 10)" in r.stderr
+    r = wlplan("simulate", "--pile", str(tmp_path / "nan.npy"))
+    assert r.returncode == 2 and "non-finite" in r.stderr
+
+
+def test_pile_renders_png(tmp_path):
+    r = wlplan("pile", "--seed", "2", "--out", str(tmp_path / "p.png"))
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_demo_runs_the_reference_scenario(tmp_path):
+    r = wlplan("demo", "--out", str(tmp_path / "demo"))
+    assert r.returncode == 0, r.stderr
+    data = json.loads((tmp_path / "demo" / "loadings.json").read_text())
+    assert 12 <= len(data["loadings"]) <= 16
+    assert (tmp_path / "demo" / "pile.png").exists()
+
+
+def test_simulator_benchmark_runs(tmp_path):
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    r = subprocess.run(
+        [sys.executable, os.path.join(root, "benchmarks", "bench_simulator.py"), "--loadings", "5"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "median" in r.stdout

@@ -1,0 +1,41 @@
+import numpy as np
+import pytest
+
+from models.errors import InputError
+from models.heightfield import Heightfield, check_pose
+
+
+def test_valid_heightfield_is_float32_and_read_only():
+    hf = Heightfield(np.ones((4, 5), dtype=np.float64), (0.0, 0.0))
+    assert hf.z.dtype == np.float32 and hf.shape == (4, 5)
+    with pytest.raises(ValueError):
+        hf.z[0, 0] = 2.0
+    assert hf.volume() == pytest.approx(20 * 0.01)
+
+
+@pytest.mark.parametrize(
+    "z, message",
+    [
+        (np.ones(5), "2-D"),
+        (np.ones((2, 2, 2)), "2-D"),
+        (np.array([[1.0, np.nan], [0.0, 0.0]]), "non-finite"),
+        (np.array([[1.0, np.inf], [0.0, 0.0]]), "non-finite"),
+        (np.array([[1.0, -0.5], [0.0, 0.0]]), "negative"),
+        (np.array([["a", "b"], ["c", "d"]]), "real numbers"),
+        (np.ones((1, 5)), "at least 2x2"),
+    ],
+)
+def test_bad_heightfields_say_what_is_wrong(z, message):
+    with pytest.raises(InputError, match=message):
+        Heightfield(z, (0.0, 0.0))
+
+
+def test_pose_off_the_map_is_refused():
+    hf = Heightfield(np.zeros((10, 10)), (0.05, 0.05))  # covers 0..1 m
+    assert check_pose(hf, (0.5, 0.5, 0.0)) == (0.5, 0.5, 0.0)
+    with pytest.raises(InputError, match="off the map"):
+        check_pose(hf, (2.0, 0.5, 0.0))
+    with pytest.raises(InputError, match="finite"):
+        check_pose(hf, (np.nan, 0.5, 0.0))
+    with pytest.raises(InputError, match="three numbers"):
+        check_pose(hf, (0.5, 0.5))
