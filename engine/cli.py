@@ -20,6 +20,10 @@ _COMMANDS = (
     "engine.commands.simulate",
     "engine.commands.pile",
     "engine.commands.vturn",
+    "engine.commands.dataset",
+    "engine.commands.train",
+    "engine.commands.eval_model",
+    "engine.commands.plan",
 )
 
 
