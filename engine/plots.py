@@ -68,3 +68,72 @@ def plot_pile(
     fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def plot_subtasks(record: dict, path: Path) -> Path:
+    """Per-cycle mass, time and work split by subtask, predicted vs executed (paper Fig. 4)."""
+    plt = _pyplot()
+    cycles = record["cycles"]
+    n = np.arange(1, len(cycles) + 1)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), dpi=110, sharex=True)
+    colors = {"load": "tab:brown", "vturn1": "tab:orange", "vturn2": "tab:cyan", "dump": "0.6"}
+    for ax, (q, label, scale) in zip(
+        axes, (("M_kg", "mass [t]", 1e-3), ("T_s", "time [s]", 1.0), ("W_J", "work [MJ]", 1e-6)),
+        strict=True,
+    ):
+        for off, key, hatch in ((-0.2, "predicted", ""), (0.2, "executed", "//")):
+            bottom = np.zeros(len(cycles))
+            for s, col in colors.items():
+                v = np.array([c[key][s][q] for c in cycles]) * scale
+                if not v.any():
+                    continue
+                ax.bar(n + off, v, 0.38, bottom=bottom, color=col, hatch=hatch, ec="k", lw=0.3,
+                       label=f"{s} ({key})" if q == "T_s" else None)
+                bottom += v
+        ax.set_ylabel(label)
+    axes[1].legend(fontsize=7, ncol=4, loc="upper center", bbox_to_anchor=(0.5, -2.5))
+    axes[2].set_xlabel("cycle (left bar: predicted, right bar, hatched: executed)")
+    axes[0].set_title(f"{record['pile']} · {record['strategy']} d={record['depth']}"
+                      f"{' · closed loop' if record['closed_loop'] else ''}")
+    return _save(fig, plt, path)
+
+
+def plot_dig_sequence(hf: Heightfield, record: dict, path: Path, *, region=None,
+                      receiver=None) -> Path:
+    """The dig poses in order over the initial pile (paper Fig. 9)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(10, 5), dpi=110)
+    x0, x1, y0, y1 = hf.extent
+    ax.imshow(hf.z, origin="lower", extent=(x0, x1, y0, y1), cmap="terrain", vmin=0.0)
+    poses = np.array([[c["dig_pose"]["x_m"], c["dig_pose"]["y_m"],
+                       math.radians(c["dig_pose"]["theta_deg"])] for c in record["cycles"]])
+    ax.plot(poses[:, 0], poses[:, 1], "-", color="k", lw=0.8, alpha=0.6)
+    sc = ax.scatter(poses[:, 0], poses[:, 1], c=np.arange(len(poses)) + 1, cmap="plasma",
+                    s=50, zorder=3, ec="k")
+    ax.quiver(poses[:, 0], poses[:, 1], np.cos(poses[:, 2]), np.sin(poses[:, 2]),
+              color="k", scale=30, width=0.003)
+    for i, (px, py, _) in enumerate(poses):
+        ax.annotate(str(i + 1), (px, py), textcoords="offset points", xytext=(4, 4), fontsize=7)
+    fig.colorbar(sc, ax=ax, label="cycle")
+    if region is not None:
+        ax.add_patch(plt.Rectangle((region.x_min, region.y_min), region.x_max - region.x_min,
+                                   region.y_max - region.y_min, fill=False, ec="tab:red", ls="--"))
+    if receiver is not None:
+        ax.plot(receiver[0], receiver[1], "s", color="tab:purple", ms=9)
+    lo_x = min(region.x_min if region else x0, poses[:, 0].min(),
+               receiver[0] if receiver is not None else x1) - 2
+    ax.set_xlim(max(lo_x, x0), x1)
+    ax.set_ylim(y0, y1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(f"dig sequence: {record['strategy']} d={record['depth']}")
+    return _save(fig, plt, path)
+
+
+def _save(fig, plt, path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+    return path

@@ -1,0 +1,135 @@
+"""``wlplan plan``: plan N loading cycles with one strategy and execute the plan."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from engine.commands._args import finite_float
+
+
+def register(sub) -> None:
+    p = sub.add_parser("plan", help="plan N loading cycles and execute them in the simulator")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--seed", type=int, default=0, help="reference pile seed (0-9: the ten piles)")
+    g.add_argument("--pile", type=Path, help="heightfield: .npy on the reference grid, or Zarr")
+    p.add_argument("--array", default=None, help="array inside a Zarr --pile store")
+    p.add_argument("--strategy", default="greedy",
+                   help="nominal, max-loading, greedy or tree (default greedy)")
+    p.add_argument("--depth", type=int, default=None, help="tree depth d (default 4 for tree)")
+    p.add_argument("--cycles", type=int, default=15, help="horizon N (default 15)")
+    p.add_argument("--receiver", nargs=3, type=finite_float, metavar=("X", "Y", "THETA"),
+                   default=(-12.0, -3.0, -30.0), help="dump pose: m, m, deg")
+    p.add_argument("--region", nargs=4, type=finite_float,
+                   metavar=("XMIN", "XMAX", "YMIN", "YMAX"), default=(-5.0, 8.0, 0.0, 6.0))
+    p.add_argument("--weights", nargs=3, type=finite_float, default=(2.0, 1.0, 1.0))
+    p.add_argument("--closed-loop", action="store_true",
+                   help="replan every cycle from the simulated pile")
+    p.add_argument("--model", choices=("neural", "oracle"), default="neural",
+                   help="world model: the shipped networks, or the simulator itself (slow)")
+    p.add_argument("--evaluator", choices=("batched", "serial"), default="batched")
+    p.add_argument("--out", type=Path, default=Path("out/plan"), help="results folder")
+    p.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "wlplan",
+                   help="where V-turn tables for non-reference receivers/regions are kept")
+    p.add_argument("--json", action="store_true", help="print the result record")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import time
+
+    from tqdm import tqdm
+
+    from engine.evaluators import BatchedEvaluator, SerialEvaluator
+    from engine.evaluators import run as drive
+    from engine.execute import closed_loop, replay
+    from engine.results import record
+    from engine.scenario import PileSource, Scenario, vturn_table_for
+    from engine.search import check_search, plan
+    from models.scenario import Region
+
+    depth = args.depth if args.depth is not None else (4 if args.strategy == "tree" else 1)
+    check_search(args.strategy, depth, args.cycles)
+    pile = PileSource(seed=args.seed if args.pile is None else None,
+                      path=None if args.pile is None else str(args.pile), array=args.array)
+    rx, ry, rth = args.receiver
+    scenario = Scenario(pile=pile, receiver=(rx, ry, math.radians(rth)),
+                        region=Region(*args.region), horizon=args.cycles,
+                        weights=tuple(args.weights))
+    hf = pile.load()
+    scenario.check(hf)  # everything is validated before anything is written
+    model = load_model(args.model)
+    vturn = vturn_table_for(scenario, args.cache_dir)
+    cls = SerialEvaluator if args.evaluator == "serial" else BatchedEvaluator
+    ev = cls(model, vturn)
+    kw = dict(strategy=args.strategy, depth=depth, horizon=args.cycles,
+              settings=scenario.settings())
+    t0 = time.perf_counter()
+    with tqdm(total=args.cycles, desc=f"{args.strategy} d={depth}", unit="cycle",
+              disable=args.json) as bar:
+        kw["on_cycle"] = lambda n: bar.update(1)
+        if args.closed_loop:
+            result, executed = drive(closed_loop(hf, vturn, **kw), ev)
+        else:
+            result = drive(plan(hf, **kw), ev)
+            executed = None
+    wall = time.perf_counter() - t0
+    if executed is None:
+        executed = replay(hf, result.cycles, vturn)
+    rec = record(scenario=scenario, strategy=args.strategy, depth=depth,
+                 closed_loop=args.closed_loop, plan=result, executed=executed,
+                 counters=ev.counters.as_dict(), wall_s=wall)
+    rec["world_model"] = model.identity
+    write_outputs(args.out, rec, hf, result, executed, scenario)
+    if args.json:
+        print(json.dumps(rec))
+    else:
+        print_summary(rec, args.out)
+    return 0
+
+
+def load_model(name: str):
+    from models.errors import InputError
+    from models.world_model import OracleWorldModel
+
+    if name == "oracle":
+        return OracleWorldModel()
+    try:
+        from models.neural import NeuralWorldModel
+    except ImportError:
+        raise InputError("the neural world model is not installed; use --model oracle") from None
+    return NeuralWorldModel.load()
+
+
+def write_outputs(out: Path, rec: dict, hf, result, executed, scenario) -> None:
+    from engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
+    from engine.results import write_heightfields, write_json
+
+    out.mkdir(parents=True, exist_ok=True)
+    states = [hf] + [e.after for e in executed]
+    write_heightfields(out / "piles.zarr", {"predicted": result.states, "executed": states},
+                       hf.origin, hf.cell)
+    after = min(5, len(executed))
+    plot_pile(states[after], out / "pile_after_5.png", region=scenario.region,
+              receiver=scenario.receiver,
+              title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
+    plot_subtasks(rec, out / "cycles.png")
+    plot_dig_sequence(hf, rec, out / "dig_sequence.png", region=scenario.region,
+                      receiver=scenario.receiver)
+    write_json(out / "results.json", rec)
+
+
+def print_summary(rec: dict, out: Path) -> None:
+    print(f"{rec['pile']} · {rec['strategy']} d={rec['depth']} · N={len(rec['cycles'])}"
+          f"{' · closed loop' if rec['closed_loop'] else ''}")
+    print(f"{'':10} {'M [t]':>8} {'T [s]':>8} {'W [MJ]':>8}   (load / V-turns / total)")
+    for key in ("predicted", "executed"):
+        t = rec["totals"][key]
+        vt = (t["vturn1"]["T_s"] + t["vturn2"]["T_s"], t["vturn1"]["W_J"] + t["vturn2"]["W_J"])
+        print(f"{key:10} {t['load']['M_kg'] / 1e3:8.1f} {t['load']['T_s']:8.0f} "
+              f"{t['load']['W_J'] / 1e6:8.2f}   V-turns {vt[0]:.0f} s {vt[1] / 1e6:.2f} MJ   "
+              f"total {t['total']['T_s']:.0f} s {t['total']['W_J'] / 1e6:.2f} MJ")
+    p = rec["predictions"]
+    print(f"predictions requested {p['requested']}, computed {p['computed']}; "
+          f"wall-clock {rec['wall_clock_s']:.1f} s; wrote {out}")

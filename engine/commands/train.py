@@ -1,0 +1,47 @@
+"""``wlplan train``: fit φ and ψ on a dataset from ``wlplan dataset``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train the neural world model (phi, psi)")
+    p.add_argument("--data", type=Path, required=True, metavar="DIR.zarr")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR",
+                   help="folder for phi.pt, psi.pt, world_model.json")
+    p.add_argument("--seed", type=int, default=0, help="split, initialisation, batch order")
+    p.add_argument("--epochs-psi", type=int, default=80, help="upper bound (early stopping)")
+    p.add_argument("--epochs-phi", type=int, default=20, help="upper bound (early stopping)")
+    p.add_argument("--patience", type=int, default=6, help="early-stopping patience, epochs")
+    p.add_argument("--batch", type=int, default=128)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--threads", type=int, default=2, help="torch threads")
+    p.add_argument("--quiet", action="store_true", help="no per-epoch log")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from models.errors import InputError
+    from models.training import TrainConfig, train
+
+    if not args.data.exists():
+        raise InputError(f"dataset not found: {args.data}")
+    cfg = TrainConfig(
+        data=str(args.data), out=str(args.out), seed=args.seed, epochs_psi=args.epochs_psi,
+        epochs_phi=args.epochs_phi, patience=args.patience, batch=args.batch, lr=args.lr,
+        threads=args.threads,
+    )
+    t0 = time.perf_counter()
+    report = train(cfg, log=(lambda s: None) if args.quiet else print)
+    acc = report["test"]
+    print(f"trained in {time.perf_counter() - t0:.0f} s; test split {acc['n']} loadings on "
+          f"{len(report['piles']['test'])} unseen piles")
+    e = acc["psi_rel_error"]
+    print(f"psi relative error  M {e['M']:.2%}  T {e['T']:.2%}  W {e['W']:.2%}")
+    print(f"phi relative error  window volume {acc['phi_rel_error_window_volume']:.2%}  "
+          f"removed volume {acc['phi_rel_error_removed_volume']:.2%}  "
+          f"cell MAE {acc['phi_cell_mae_m'] * 100:.2f} cm")
+    print(f"weights written to {args.out}")
+    return 0

@@ -1,0 +1,115 @@
+"""Result records (SPEC §5): JSON per (pile, strategy, depth), heightfields in Zarr."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from engine.execute import Executed
+from engine.search import Plan
+from models.scenario import DUMP_TIME
+
+SUBTASKS = ("load", "vturn1", "vturn2", "dump")
+
+
+def _split(load: np.ndarray, vturn: np.ndarray) -> dict:
+    """M/T/W of one cycle by subtask, SI units."""
+    return {
+        "load": {"M_kg": float(load[0]), "T_s": float(load[1]), "W_J": float(load[2])},
+        "vturn1": {"M_kg": 0.0, "T_s": float(vturn[0]), "W_J": float(vturn[1])},
+        "vturn2": {"M_kg": 0.0, "T_s": float(vturn[2]), "W_J": float(vturn[3])},
+        "dump": {"M_kg": 0.0, "T_s": DUMP_TIME, "W_J": 0.0},
+    }
+
+
+def _totals(cycles: list[dict], key: str) -> dict:
+    tot = {s: {"M_kg": 0.0, "T_s": 0.0, "W_J": 0.0} for s in SUBTASKS}
+    for c in cycles:
+        for s in SUBTASKS:
+            for q in ("M_kg", "T_s", "W_J"):
+                tot[s][q] += c[key][s][q]
+    tot["total"] = {q: sum(tot[s][q] for s in SUBTASKS) for q in ("M_kg", "T_s", "W_J")}
+    return tot
+
+
+def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan,
+           executed: list[Executed], counters: dict, wall_s: float) -> dict:
+    """The machine-readable result of one search (SPEC §5)."""
+    cycles = []
+    for n, (c, e) in enumerate(zip(plan.cycles, executed, strict=True)):
+        cycles.append({
+            "cycle": n + 1,
+            "dig_pose": {"x_m": float(c.pose[0]), "y_m": float(c.pose[1]),
+                         "theta_deg": math.degrees(float(c.pose[2]))},
+            "a_load": [float(v) for v in c.a_load],
+            "candidates": c.n_candidates,
+            "q": c.q,
+            "predicted": _split(c.load, c.vturn),
+            "executed": _split(e.load, e.vturn),
+        })
+    w, norm = scenario.weights, scenario.norm
+
+    def cost(key):
+        s = 0.0
+        for c in cycles:
+            m = max(c[key]["load"]["M_kg"], norm.M_min)
+            t = sum(c[key][k]["T_s"] for k in SUBTASKS)
+            wk = sum(c[key][k]["W_J"] for k in SUBTASKS)
+            s += w[0] * norm.M0 / m + w[1] * t / norm.T0 + w[2] * wk / norm.W0
+        return s
+
+    return {
+        "scenario": scenario.as_dict(),
+        "pile": scenario.pile.label(),
+        "seed": scenario.pile.seed if scenario.pile.path is None else None,
+        "strategy": strategy,
+        "depth": depth,
+        "closed_loop": closed_loop,
+        "cycles": cycles,
+        "totals": {"predicted": _totals(cycles, "predicted"),
+                   "executed": _totals(cycles, "executed")},
+        "objective": {"predicted": cost("predicted"), "executed": cost("executed")},
+        "predictions": {"requested": counters["requested"], "computed": counters["computed"]},
+        "expansions": {"requested": counters["expansions_requested"],
+                       "computed": counters["expansions_computed"]},
+        "wall_clock_s": wall_s,
+    }
+
+
+def write_json(path: Path, data: dict) -> None:
+    """Atomic write: a reader sees the old file or the new one, never half of one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(data, f, indent=1)
+    os.replace(tmp, path)
+
+
+def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float) -> None:
+    """Per-cycle heightfields [N+1, ny, nx] float32 into a Zarr store, written atomically."""
+    import zarr
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=path.name, suffix=".tmp"))
+    try:
+        root = zarr.open_group(str(tmp), mode="w")
+        for name, states in arrays.items():
+            z = np.stack([h.z for h in states]).astype(np.float32)
+            a = root.create_array(name, shape=z.shape, dtype="float32",
+                                  chunks=(1, *z.shape[1:]))
+            a[...] = z
+            a.attrs.update({"origin": list(origin), "cell_m": cell, "axis0": "cycle (0 = H_1)"})
+        if path.exists():
+            shutil.rmtree(path)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)

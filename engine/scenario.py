@@ -1,0 +1,142 @@
+"""A planning scenario as data: pile, receiver, dig region, horizon, weights (SPEC §2, §5)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from engine.search import Settings
+from models.errors import InputError
+from models.heightfield import Heightfield, check_pose
+from models.listup import EDGE_HEIGHT
+from models.scenario import (
+    DIG_REGION,
+    HORIZON,
+    NORMALISATION,
+    RECEIVER_POSE,
+    WEIGHTS,
+    Normalisation,
+    Region,
+)
+
+
+@dataclass(frozen=True)
+class PileSource:
+    """Where the initial pile comes from: a reference seed, a ``.npy`` file or a Zarr array."""
+
+    seed: int | None = 0  # reference pile seed (0–9: the ten piles); None = nominal pile
+    path: str | None = None  # .npy file or Zarr store; overrides ``seed``
+    array: str | None = None  # array inside a Zarr store (default: the store's root array)
+
+    def label(self) -> str:
+        if self.path is None:
+            return "nominal" if self.seed is None else f"seed-{self.seed}"
+        return Path(self.path).stem + (f"-{self.array}" if self.array else "")
+
+    def load(self) -> Heightfield:
+        """The heightfield; InputError naming the problem for a bad file."""
+        from models.pile import reference_pile
+
+        if self.path is None:
+            return reference_pile(self.seed)
+        p = Path(self.path)
+        if not p.exists():
+            raise InputError(f"pile file not found: {p}")
+        ref = reference_pile(None, relax_to_repose=False)
+        origin = ref.origin
+        if p.suffix == ".npy":
+            try:
+                z = np.load(p, allow_pickle=False)
+            except (ValueError, OSError) as exc:
+                raise InputError(f"cannot read {p} as a .npy array: {exc}") from None
+        else:
+            z, origin = _zarr_heights(p, self.array, origin)
+        if p.suffix == ".npy" and z.shape != ref.shape:
+            raise InputError(
+                f"{p}: heightfield shape {z.shape} does not match the reference map {ref.shape}"
+                " (a .npy file carries no origin; use a Zarr array with an 'origin' attribute)"
+            )
+        return Heightfield(z, origin, ref.cell)
+
+
+def _zarr_heights(path: Path, array: str | None, origin):
+    import zarr
+
+    try:
+        node = zarr.open(str(path), mode="r")
+        arr = node if array is None else node[array]
+        z = np.asarray(arr[...])
+        origin = tuple(arr.attrs.get("origin", origin))
+    except (KeyError, ValueError, OSError, TypeError) as exc:
+        raise InputError(f"cannot read a heightfield from Zarr store {path}: {exc}") from None
+    return z, origin
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Everything a plan depends on besides the strategy (SPEC §2 defaults)."""
+
+    pile: PileSource = field(default_factory=PileSource)
+    receiver: tuple[float, float, float] = RECEIVER_POSE  # dump pose (x m, y m, θ rad)
+    region: Region = DIG_REGION
+    horizon: int = HORIZON  # N loading cycles
+    weights: tuple[float, float, float] = WEIGHTS
+    norm: Normalisation = NORMALISATION
+
+    def __post_init__(self) -> None:
+        w = tuple(float(v) for v in self.weights)
+        if len(w) != 3 or not all(math.isfinite(v) and v >= 0 for v in w) or not any(w):
+            raise InputError(f"weights must be 3 finite non-negative numbers, got {self.weights}")
+        object.__setattr__(self, "weights", w)
+        object.__setattr__(self, "receiver", tuple(float(v) for v in self.receiver))
+
+    def settings(self) -> Settings:
+        return Settings(self.weights, self.norm, self.region)
+
+    def check(self, hf: Heightfield) -> None:
+        """Validate against the loaded pile: receiver on the map and clear of soil."""
+        check_pose(hf, self.receiver, what="receiver pose")
+        ix = int(round((self.receiver[0] - hf.origin[0]) / hf.cell))
+        iy = int(round((self.receiver[1] - hf.origin[1]) / hf.cell))
+        if hf.z[max(iy - 10, 0) : iy + 11, max(ix - 10, 0) : ix + 11].max() > EDGE_HEIGHT:
+            raise InputError(
+                f"receiver pose ({self.receiver[0]:.1f}, {self.receiver[1]:.1f}) is inside the "
+                "pile: a truck needs flat ground within 1 m"
+            )
+        x0, x1, y0, y1 = hf.extent
+        r = self.region
+        if r.x_max < x0 or r.x_min > x1 or r.y_max < y0 or r.y_min > y1:
+            raise InputError("the dig region does not overlap the map")
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["receiver"] = {"x_m": self.receiver[0], "y_m": self.receiver[1],
+                         "theta_deg": math.degrees(self.receiver[2])}
+        return d
+
+
+def vturn_table_for(scenario: Scenario, cache_dir: Path, *, progress: bool = True):
+    """The V-turn table for this receiver and region: the shipped one, or one built once.
+
+    A scenario other than the reference one gets its own table under ``cache_dir``
+    (keyed by its parameter hash), so the shipped table is never overwritten.
+    """
+    from models.vturn import DEFAULT_PARAMS
+    from models.vturn_table import DEFAULT_GRID, TableGrid, VTurnTable, table_hash
+
+    if scenario.receiver == tuple(RECEIVER_POSE) and scenario.region == DIG_REGION:
+        return VTurnTable.open_or_build(progress=progress)
+    r, g = scenario.region, DEFAULT_GRID
+    step = (g.x[1] - g.x[0], g.y[1] - g.y[0])
+    nx = max(2, int(math.ceil((r.x_max - r.x_min) / step[0])) + 1)
+    ny = max(2, int(math.ceil((r.y_max - r.y_min) / step[1])) + 1)
+    th = (math.degrees(g.theta[0]), math.degrees(g.theta[-1]), len(g.theta))
+    grid = TableGrid.regular(x=(r.x_min, r.x_max, nx), y=(r.y_min, r.y_max, ny), theta_deg=th,
+                             mass=(g.mass[0], g.mass[-1], len(g.mass)))
+    key = table_hash(DEFAULT_PARAMS, grid, scenario.receiver)[:16]
+    path = Path(cache_dir) / f"vturn_table-{key}.zarr"
+    return VTurnTable.open_or_build(path, grid=grid, dump_pose=scenario.receiver,
+                                    progress=progress)

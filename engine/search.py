@@ -1,0 +1,285 @@
+"""Look-ahead tree search with greedy rollouts (paper §4.4, Algorithm 1, Eq. Q).
+
+The search is written as generators that *yield batched requests* and receive
+the answers, so the same code runs against a serial evaluator, a batched
+in-process one, or the distributed engine, which advances many searches at
+once and merges their requests. It never calls a model per candidate:
+
+* :class:`Evaluate` — "evaluate every candidate at these pile states": for each
+  state, its ``listup`` candidates, their loading actions (optimal, or the
+  nominal strategy's fixed one), predicted M/T/W and V-turn costs.
+* :class:`Expand` — "expand these (state, candidate) pairs" with Φ.
+
+Drive a generator with :func:`engine.evaluators.run`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Generator
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from models.errors import InputError
+from models.heightfield import Heightfield
+from models.scenario import DIG_REGION, DUMP_TIME, NORMALISATION, WEIGHTS, Normalisation, Region
+
+STRATEGIES = ("nominal", "max-loading", "greedy", "tree")
+_TIE = 1e-9  # relative: costs this close count as equal, so last-bit float noise between
+#              batched and one-at-a-time evaluation cannot flip a decision
+
+
+@dataclass(frozen=True)
+class Settings:
+    """What an evaluation depends on besides the pile (part of every cache key)."""
+
+    weights: tuple[float, float, float] = WEIGHTS  # w on P = [M0/M, T/T0, W/W0]
+    norm: Normalisation = NORMALISATION
+    region: Region = DIG_REGION
+    fixed_action: tuple[float, float, float, float] | None = None  # nominal: no optimisation
+
+
+@dataclass(frozen=True)
+class Evaluate:
+    """Request: evaluate all candidates at each of ``states``."""
+
+    states: tuple[Heightfield, ...]
+    settings: Settings
+
+
+@dataclass(frozen=True)
+class Expand:
+    """Request: the pile after loading ``states[k]`` at ``poses[k]`` with ``a_load[k]``."""
+
+    states: tuple[Heightfield, ...]
+    poses: np.ndarray  # [K, 3] (x m, y m, θ rad)
+    a_load: np.ndarray  # [K, 4]
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Evaluation of every dig candidate at one pile state (one "prediction" per row)."""
+
+    poses: np.ndarray  # [I, 3] (x m, y m, θ rad), listup order
+    a_load: np.ndarray  # [I, 4]
+    load: np.ndarray  # [I, 3] predicted loading M kg, T s, W J
+    vturn: np.ndarray  # [I, 4] V-turn-1 time s, work J, V-turn-2 time s, work J
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def performance(self, norm: Normalisation) -> dict[str, np.ndarray]:
+        """P per subtask, each [I, 3] (paper Eq. 1): load, V-turn-1, V-turn-2, dump."""
+        m = np.maximum(self.load[:, 0], norm.M_min)
+        zero = np.zeros(len(self))
+        return {
+            "load": np.column_stack([norm.M0 / m, self.load[:, 1] / norm.T0,
+                                     self.load[:, 2] / norm.W0]),
+            "vturn1": np.column_stack([zero, self.vturn[:, 0] / norm.T0,
+                                       self.vturn[:, 1] / norm.W0]),
+            "vturn2": np.column_stack([zero, self.vturn[:, 2] / norm.T0,
+                                       self.vturn[:, 3] / norm.W0]),
+            "dump": np.column_stack([zero, zero + DUMP_TIME / norm.T0, zero]),
+        }
+
+    def cost(self, strategy: str, settings: Settings) -> np.ndarray:
+        """One-step evaluation function per candidate, [I] (paper §4.4.1–4.4.3)."""
+        p = self.performance(settings.norm)
+        w = np.asarray(settings.weights)
+        if strategy == "max-loading":
+            return p["load"] @ w  # Q_loading
+        if strategy == "nominal":
+            return (p["vturn1"] + p["vturn2"]) @ w  # Q_nominal
+        return sum(p.values()) @ w  # Q_greedy = wᵀP, the unit of Eq. Q
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One planning step: the chosen candidate and the look-ahead values of all."""
+
+    index: int  # chosen row of ``candidates``
+    candidates: Candidates
+    q: np.ndarray  # [I] Eq. Q value of every candidate (or the strategy's one-step cost)
+    child: Heightfield | None  # the predicted next pile, when the search already expanded it
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """One planned loading cycle (predicted)."""
+
+    pose: np.ndarray  # [3]
+    a_load: np.ndarray  # [4]
+    load: np.ndarray  # [3] predicted M kg, T s, W J
+    vturn: np.ndarray  # [4] t1 s, w1 J, t2 s, w2 J
+    q: float  # Eq. Q value of the chosen candidate
+    n_candidates: int
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Output of Algorithm 1: the cycles and the predicted piles H_1..H_{N+1}."""
+
+    cycles: list[Cycle]
+    states: list[Heightfield] = field(repr=False)
+
+
+def first_argmin(q: np.ndarray) -> int:
+    """Lowest index among the minima of ``q`` (ties within 1e-9 relative)."""
+    q = np.asarray(q, dtype=np.float64)
+    lo = float(np.min(q))
+    return int(np.flatnonzero(q <= lo + _TIE * max(abs(lo), 1.0))[0])
+
+
+def check_search(strategy: str, depth: int, horizon: int) -> None:
+    """Validate a search's knobs; InputError naming the problem."""
+    if strategy not in STRATEGIES:
+        raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
+    if not isinstance(horizon, int) or horizon < 1:
+        raise InputError(f"horizon N must be a positive integer, got {horizon!r}")
+    if not isinstance(depth, int) or depth < 1:
+        raise InputError(f"depth d must be a positive integer, got {depth!r}")
+    if depth > horizon:
+        raise InputError(f"depth d = {depth} exceeds the horizon N = {horizon}")
+    if strategy != "tree" and depth != 1:
+        raise InputError(f"strategy {strategy!r} looks one loading ahead: depth must be 1")
+
+
+def decide(
+    state: Heightfield, *, strategy: str, depth: int, remaining: int, settings: Settings
+) -> Generator[Evaluate | Expand, list, Decision]:
+    """One planning step of Algorithm 1 from ``state`` with ``remaining`` cycles left.
+
+    For ``tree``: Eq. (Q) — each candidate's own cost plus the cost of a greedy
+    continuation for min(d, remaining) − 1 more loadings, evaluated level by
+    level over all candidates at once.
+    """
+    (top,) = yield Evaluate((state,), settings)
+    if len(top) == 0:
+        raise InputError("no dig candidates left on the pile inside the dig region")
+    one_step = "greedy" if strategy == "tree" else strategy
+    q = top.cost(one_step, settings).astype(np.float64)
+    levels = min(depth, remaining) - 1 if strategy == "tree" else 0
+    child = None
+    if levels > 0:
+        children = yield Expand((state,) * len(top), top.poses, top.a_load)
+        frontier = list(children)
+        q = q + (yield from _rollout(frontier, levels, settings))
+        child_of = children
+    i = first_argmin(q)
+    if levels > 0:
+        child = child_of[i]
+    return Decision(i, top, q, child)
+
+
+def _rollout(frontier: list[Heightfield], levels: int, settings: Settings):
+    """Greedy continuation cost [K] for ``levels`` more loadings from each frontier pile."""
+    total = np.zeros(len(frontier))
+    penalty = settings.weights[0] * settings.norm.M0 / settings.norm.M_min  # an empty bucket
+    for level in range(levels):
+        evals = yield Evaluate(tuple(frontier), settings)
+        picks = []
+        for k, c in enumerate(evals):
+            if len(c) == 0:
+                total[k] += penalty
+                picks.append(None)
+                continue
+            cost = c.cost("greedy", settings)
+            j = first_argmin(cost)
+            total[k] += cost[j]
+            picks.append((c.poses[j], c.a_load[j]))
+        if level == levels - 1:
+            break
+        alive = [k for k, pk in enumerate(picks) if pk is not None]
+        if not alive:
+            break
+        nxt = yield Expand(
+            tuple(frontier[k] for k in alive),
+            np.array([picks[k][0] for k in alive]),
+            np.array([picks[k][1] for k in alive]),
+        )
+        for k, h in zip(alive, nxt, strict=True):
+            frontier[k] = h
+    return total
+
+
+def plan(
+    initial: Heightfield,
+    *,
+    strategy: str,
+    depth: int = 1,
+    horizon: int = 15,
+    settings: Settings = Settings(),
+    nominal_pile: Heightfield | None = None,
+    on_cycle=None,
+) -> Generator[Evaluate | Expand, list, Plan]:
+    """Algorithm 1 over ``horizon`` cycles from ``initial`` (open-loop, on predictions).
+
+    ``on_cycle(n)``, if given, is called after each cycle (a progress bar, say).
+    """
+    check_search(strategy, depth, horizon)
+    settings = yield from resolve_settings(strategy, settings, nominal_pile)
+    state, cycles, states = initial, [], [initial]
+    for n in range(horizon):
+        d = yield from decide(state, strategy=strategy, depth=depth, remaining=horizon - n,
+                              settings=settings)
+        cycles.append(cycle_of(d))
+        if d.child is not None:
+            state = d.child
+        else:
+            c = d.candidates
+            (state,) = yield Expand((state,), c.poses[d.index : d.index + 1],
+                                    c.a_load[d.index : d.index + 1])
+        states.append(state)
+        if on_cycle is not None:
+            on_cycle(n + 1)
+    return Plan(cycles, states)
+
+
+def cycle_of(d: Decision) -> Cycle:
+    c, i = d.candidates, d.index
+    return Cycle(c.poses[i].copy(), c.a_load[i].copy(), c.load[i].copy(), c.vturn[i].copy(),
+                 float(d.q[i]), len(c))
+
+
+def resolve_settings(strategy: str, settings: Settings, nominal_pile: Heightfield | None):
+    """The nominal strategy's fixed action, found once on the noise-free nominal pile.
+
+    It is the optimal action (Eq. 10) at the nominal pile's candidate with the
+    lowest V-turn cost: what a site would configure once for its standard pile
+    and then leave alone.
+    """
+    if strategy != "nominal" or settings.fixed_action is not None:
+        return settings
+    if nominal_pile is None:
+        from models.pile import reference_pile
+
+        nominal_pile = reference_pile(None)
+    free = Settings(settings.weights, settings.norm, settings.region, None)
+    (c,) = yield Evaluate((nominal_pile,), free)
+    if len(c) == 0:
+        raise InputError("the nominal pile has no dig candidates inside the dig region")
+    i = first_argmin(c.cost("nominal", free))
+    return Settings(settings.weights, settings.norm, settings.region,
+                    tuple(float(v) for v in c.a_load[i]))
+
+
+def reference_q(
+    evaluate, expand, state: Heightfield, depth: int, remaining: int, settings: Settings
+) -> np.ndarray:
+    """Eq. (Q) the obvious slow way, one candidate and one rollout at a time (for tests).
+
+    ``evaluate(state) -> Candidates`` and ``expand(state, pose, a) -> Heightfield``.
+    """
+    top = evaluate(state)
+    q = top.cost("greedy", settings).copy()
+    for i in range(len(top)):
+        h = expand(state, top.poses[i], top.a_load[i])
+        for level in range(min(depth, remaining) - 1):
+            c = evaluate(h)
+            cost = c.cost("greedy", settings)
+            j = int(np.argmin(cost))
+            q[i] += cost[j]
+            if level < min(depth, remaining) - 2:
+                h = expand(h, c.poses[j], c.a_load[j])
+    return q
+

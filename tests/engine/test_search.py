@@ -1,0 +1,130 @@
+import numpy as np
+import pytest
+
+from engine.evaluators import BatchedEvaluator, SerialEvaluator, run
+from engine.search import Settings, first_argmin, plan, reference_q
+from models.errors import InputError
+from tests.engine.fakes import FakeModel, FakeVTurn, K, candidates, empty_pile
+
+S = Settings()
+
+
+def evaluator(model, vturn=None, cls=BatchedEvaluator):
+    return cls(model, vturn or FakeVTurn(), candidates=candidates)
+
+
+def test_first_argmin_breaks_ties_on_the_lowest_index():
+    assert first_argmin(np.array([3.0, 1.0, 2.0, 1.0])) == 1
+    assert first_argmin(np.array([1.0 + 1e-12, 1.0])) == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("depth", [2, 3, 4])
+def test_tree_follows_eq_q(seed, depth):
+    """Every cycle's choice is the argmin of Eq. (Q), computed the obvious slow way."""
+    model, horizon = FakeModel(seed), 5
+    search = plan(empty_pile(), strategy="tree", depth=depth, horizon=horizon)
+    result = run(search, evaluator(model))
+    slow = SerialEvaluator(model, FakeVTurn(), candidates=candidates)
+
+    def ev(h):
+        from engine.search import Evaluate
+
+        return slow.evaluate(Evaluate((h,), S))[0]
+
+    def ex(h, p, a):
+        from engine.search import Expand
+
+        return slow.expand(Expand((h,), p[None], a[None]))[0]
+
+    state = empty_pile()
+    for n, cycle in enumerate(result.cycles):
+        q = reference_q(ev, ex, state, depth, horizon - n, S)
+        assert cycle.pose[0] == int(np.argmin(q))
+        assert cycle.q == pytest.approx(q.min(), rel=1e-12)
+        state = ex(state, cycle.pose, cycle.a_load)
+
+
+def _total(model, result):
+    """Sum of one-step greedy costs along the plan: what the plan achieves in the fake."""
+    ev = evaluator(model)
+    from engine.search import Evaluate
+
+    total = 0.0
+    for state, c in zip(result.states, result.cycles, strict=False):
+        cand = ev.evaluate(Evaluate((state,), S))[0]
+        total += cand.cost("greedy", S)[int(c.pose[0])]
+    return total
+
+
+def test_tree_beats_a_myopic_greedy():
+    # Candidate 0 is the best loading now but spoils 0 and 1 for good; 1 stays good.
+    spoil = np.zeros((K, K))
+    spoil[0, 0] = spoil[1, 0] = 3000.0
+    model = FakeModel(base=[4000, 3800, 3000, 2900, 2800], spoil=spoil)
+    flat = FakeVTurn(slope=0.0)
+    greedy = run(plan(empty_pile(), strategy="greedy", horizon=4), evaluator(model, flat))
+    assert greedy.cycles[0].pose[0] == 0
+    for d in (2, 3, 4):
+        tree = run(plan(empty_pile(), strategy="tree", depth=d, horizon=4), evaluator(model, flat))
+        assert _total(model, tree) < _total(model, greedy) - 1e-6
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_tree_depth_one_is_greedy(seed):
+    a = run(plan(empty_pile(), strategy="tree", depth=1, horizon=6), evaluator(FakeModel(seed)))
+    b = run(plan(empty_pile(), strategy="greedy", horizon=6), evaluator(FakeModel(seed)))
+    assert [c.pose.tolist() for c in a.cycles] == [c.pose.tolist() for c in b.cycles]
+
+
+def test_max_loading_ignores_vturn_cost():
+    model = FakeModel(base=[3000, 3500, 4000, 4500, 5000], spoil=np.zeros((K, K)))
+    steep = FakeVTurn(slope=50.0)  # far candidates are very expensive to drive to
+    r = run(plan(empty_pile(), strategy="max-loading", horizon=2), evaluator(model, steep))
+    g = run(plan(empty_pile(), strategy="greedy", horizon=2), evaluator(model, steep))
+    assert [c.pose[0] for c in r.cycles] == [4, 4]
+    assert g.cycles[0].pose[0] != 4
+
+
+def test_nominal_ignores_loading_performance():
+    model = FakeModel(base=[500, 3500, 4000, 4500, 5000], spoil=np.zeros((K, K)))
+    r = run(plan(empty_pile(), strategy="nominal", horizon=3, nominal_pile=empty_pile()),
+            evaluator(model))
+    assert [c.pose[0] for c in r.cycles] == [0, 0, 0]  # nearest, however poor its loads
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("strategy, depth", [("greedy", 1), ("tree", 3), ("nominal", 1)])
+def test_serial_and_batched_make_identical_plans(seed, strategy, depth):
+    kw = dict(strategy=strategy, depth=depth, horizon=5, nominal_pile=empty_pile())
+    a = run(plan(empty_pile(), **kw), evaluator(FakeModel(seed), cls=SerialEvaluator))
+    b = run(plan(empty_pile(), **kw), evaluator(FakeModel(seed), cls=BatchedEvaluator))
+    for ca, cb in zip(a.cycles, b.cycles, strict=True):
+        assert np.array_equal(ca.pose, cb.pose) and np.array_equal(ca.a_load, cb.a_load)
+        assert ca.q == cb.q
+
+
+@pytest.mark.parametrize("depth, horizon", [(1, 15), (4, 15), (4, 5), (15, 15)])
+def test_requested_predictions_follow_the_greedy_rollout_count(depth, horizon):
+    ev = evaluator(FakeModel(0))
+    run(plan(empty_pile(), strategy="tree", depth=depth, horizon=horizon), ev)
+    # Per cycle n (remaining r = N - n): K top-level candidates, then for each of the
+    # K children a greedy rollout over min(d, r) - 1 levels of K candidates each.
+    want = sum(K + (min(depth, horizon - n) - 1) * K * K for n in range(horizon))
+    assert ev.counters.requested == want
+    assert ev.counters.computed < want or depth == 1
+
+
+@pytest.mark.parametrize(
+    "kw, message",
+    [
+        (dict(strategy="tree", depth=6, horizon=5), "exceeds the horizon"),
+        (dict(strategy="tree", depth=0, horizon=5), "positive"),
+        (dict(strategy="bogus", depth=1, horizon=5), "unknown strategy"),
+        (dict(strategy="greedy", depth=2, horizon=5), "depth must be 1"),
+        (dict(strategy="greedy", depth=1, horizon=0), "horizon"),
+    ],
+)
+def test_bad_search_knobs(kw, message):
+    with pytest.raises(InputError, match=message):
+        run(plan(empty_pile(), **kw), evaluator(FakeModel(0)))
