@@ -7,21 +7,22 @@
   has already evaluated or expanded (content-hashed).
 
 Both count *requested* predictions (what Algorithm 1 asks for) and *computed*
-ones (after the memo), and Φ expansions likewise (SPEC §4).
+ones (after the memo), and Φ expansions likewise (SPEC §4). The evaluation
+itself is ``workers.evaluation``, the same code the Ray workers run.
 """
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 
-from engine.search import Candidates, Evaluate, Expand, Settings
+from engine.cache import state_hash, unpack
+from engine.search import Candidates, Evaluate, Expand
 from models.heightfield import Heightfield
-from models.listup import listup
-from models.world_model import LoadPrediction, WorldModel
+from models.world_model import WorldModel
+from workers.evaluation import candidate_poses, evaluate_states, expand_states, predict
 
 
 class VTurnCosts(Protocol):
@@ -43,28 +44,6 @@ class Counters:
         return dict(self.__dict__)
 
 
-def state_hash(hf: Heightfield) -> str:
-    """Content hash of a pile state: its heights' bytes, shape, origin and cell size."""
-    h = hashlib.sha256(hf.z.tobytes())
-    h.update(repr((hf.z.shape, hf.origin, hf.cell)).encode())
-    return h.hexdigest()
-
-
-def candidate_poses(hf: Heightfield, region, vturn) -> np.ndarray:
-    """listup candidates [I, 3] that the V-turn table covers (it never extrapolates).
-
-    Headings outside the table's heading axis face away from the truck's side of
-    the pile (pocket side walls); they are dropped rather than guessed.
-    """
-    poses = listup(hf, region=region)
-    grid = getattr(vturn, "grid", None)
-    if grid is None or len(poses) == 0:
-        return poses
-    th = poses[:, 2]
-    keep = (th >= grid.theta[0]) & (th <= grid.theta[-1])
-    return poses[keep]
-
-
 class SerialEvaluator:
     """The paper's way: one (state, candidate) prediction at a time, nothing remembered."""
 
@@ -80,38 +59,22 @@ class SerialEvaluator:
         raise TypeError(f"unknown request {type(request).__name__}")
 
     def evaluate(self, req: Evaluate) -> list[Candidates]:
-        out = []
+        s, out = req.settings, []
         for hf in req.states:
-            poses = self.candidates(hf, req.settings.region, self.vturn)
-            rows = [self._predict([hf], poses[i : i + 1], req.settings) for i in range(len(poses))]
+            poses = self.candidates(hf, s.region, self.vturn)
+            rows = [predict(self.model, self.vturn, [hf], poses[i : i + 1], weights=s.weights,
+                            norm=s.norm, fixed_action=s.fixed_action)
+                    for i in range(len(poses))]
             self.counters.requested += len(poses)
             self.counters.computed += len(poses)
-            out.append(_stack(poses, rows))
+            out.append(unpack(np.concatenate(rows + [np.zeros((0, 14))])))
         return out
 
     def expand(self, req: Expand) -> list[Heightfield]:
         self.counters.expansions_requested += len(req.states)
         self.counters.expansions_computed += len(req.states)
-        return [self.model.expand([h], p[None], a[None])[0]
+        return [expand_states(self.model, [h], p[None], a[None])[0]
                 for h, p, a in zip(req.states, req.poses, req.a_load, strict=True)]
-
-    def _predict(self, piles, poses, settings: Settings) -> tuple[LoadPrediction, np.ndarray]:
-        """World model (ψ + optimal action, or the fixed action) and V-turn costs."""
-        if settings.fixed_action is None:
-            pred = self.model.plan_loads(piles, poses, weights=settings.weights,
-                                         norm=settings.norm)
-        else:
-            a = np.tile(np.asarray(settings.fixed_action, dtype=np.float64), (len(poses), 1))
-            pred = self.model.predict_loads(piles, poses, a)
-        return pred, self._vturn(poses, pred.mass)
-
-    def _vturn(self, poses: np.ndarray, mass: np.ndarray) -> np.ndarray:
-        if len(poses) == 0:
-            return np.zeros((0, 4))
-        top = getattr(getattr(self.vturn, "grid", None), "mass", (np.inf,))[-1]
-        # Predicted masses are model outputs, not user input: keep them on the table.
-        v = self.vturn.lookup(poses, np.clip(mass, 0.0, top))
-        return np.column_stack([v[0], v[1], v[2], v[3]])
 
 
 class BatchedEvaluator(SerialEvaluator):
@@ -130,17 +93,13 @@ class BatchedEvaluator(SerialEvaluator):
         for k, h in zip(keys, req.states, strict=True):
             if k not in self._evals and k not in todo:
                 todo[k] = h
-        poses = {k: self.candidates(h, req.settings.region, self.vturn) for k, h in todo.items()}
-        if todo:
-            piles = [h for k, h in todo.items() for _ in range(len(poses[k]))]
-            allp = np.concatenate([poses[k] for k in todo] + [np.zeros((0, 3))])
-            pred, vt = self._predict(piles, allp, req.settings)
-            at = 0
-            for k in todo:
-                n = len(poses[k])
-                self._evals[k] = _slice(poses[k], pred, vt, at, at + n)
-                self.counters.computed += n
-                at += n
+        s = req.settings
+        rows = evaluate_states(self.model, self.vturn, list(todo.values()), weights=s.weights,
+                               norm=s.norm, region=s.region, fixed_action=s.fixed_action,
+                               candidates=self.candidates)
+        for k, r in zip(todo, rows, strict=True):
+            self._evals[k] = unpack(r)
+            self.counters.computed += len(r)
         out = [self._evals[k] for k in keys]
         self.counters.requested += sum(len(c) for c in out)
         if not self.memo:
@@ -150,35 +109,21 @@ class BatchedEvaluator(SerialEvaluator):
     def expand(self, req: Expand) -> list[Heightfield]:
         keys = [(state_hash(h), p.tobytes(), a.tobytes())
                 for h, p, a in zip(req.states, req.poses, req.a_load, strict=True)]
-        todo = [i for i, k in enumerate(keys) if k not in self._children]
-        todo = list({keys[i]: i for i in reversed(todo)}.values())[::-1]  # first of duplicates
-        if todo:
-            new = self.model.expand([req.states[i] for i in todo], req.poses[todo],
-                                    req.a_load[todo])
-            for i, h in zip(todo, new, strict=True):
-                self._children[keys[i]] = h
+        first: dict[tuple, int] = {}
+        for i, k in enumerate(keys):
+            if k not in self._children and k not in first:
+                first[k] = i
+        todo = list(first.values())
+        new = expand_states(self.model, [req.states[i] for i in todo], req.poses[todo],
+                            req.a_load[todo])
+        for i, h in zip(todo, new, strict=True):
+            self._children[keys[i]] = h
         self.counters.expansions_requested += len(keys)
         self.counters.expansions_computed += len(todo)
         out = [self._children[k] for k in keys]
         if not self.memo:
             self._children.clear()
         return out
-
-
-def _stack(poses: np.ndarray, rows) -> Candidates:
-    if not rows:
-        return Candidates(poses.reshape(0, 3), np.zeros((0, 4)), np.zeros((0, 3)),
-                          np.zeros((0, 4)))
-    a = np.concatenate([p.a_load for p, _ in rows])
-    load = np.concatenate([np.column_stack([p.mass, p.time, p.work]) for p, _ in rows])
-    vt = np.concatenate([v for _, v in rows])
-    return Candidates(poses, a, load, vt)
-
-
-def _slice(poses, pred: LoadPrediction, vt: np.ndarray, lo: int, hi: int) -> Candidates:
-    load = np.column_stack([pred.mass[lo:hi], pred.time[lo:hi], pred.work[lo:hi]])
-    return Candidates(poses, pred.a_load[lo:hi].reshape(-1, 4), load.reshape(-1, 3),
-                      vt[lo:hi].reshape(-1, 4))
 
 
 def run(search, evaluator):
