@@ -24,6 +24,8 @@ _COMMANDS = (
     "engine.commands.train",
     "engine.commands.eval_model",
     "engine.commands.plan",
+    "engine.commands.run",
+    "engine.commands.cache",
 )
 
 

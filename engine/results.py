@@ -113,3 +113,21 @@ def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -> None:
+    """results.json, per-cycle heightfields (Zarr) and the three plots of one search."""
+    from engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
+
+    out.mkdir(parents=True, exist_ok=True)
+    states = [hf] + [e.after for e in executed]
+    write_heightfields(out / "piles.zarr", {"predicted": result.states, "executed": states},
+                       hf.origin, hf.cell)
+    after = min(5, len(executed))
+    plot_pile(states[after], out / "pile_after_5.png", region=scenario.region,
+              receiver=scenario.receiver,
+              title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
+    plot_subtasks(rec, out / "cycles.png")
+    plot_dig_sequence(hf, rec, out / "dig_sequence.png", region=scenario.region,
+                      receiver=scenario.receiver)
+    write_json(out / "results.json", rec)

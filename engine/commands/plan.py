@@ -44,7 +44,8 @@ def run(args) -> int:
     from engine.evaluators import BatchedEvaluator, SerialEvaluator
     from engine.evaluators import run as drive
     from engine.execute import closed_loop, replay
-    from engine.results import record
+    from engine.results import record, write_search_outputs
+    from engine.runner import load_model
     from engine.scenario import PileSource, Scenario, vturn_table_for
     from engine.search import check_search, plan
     from models.scenario import Region
@@ -81,43 +82,12 @@ def run(args) -> int:
                  closed_loop=args.closed_loop, plan=result, executed=executed,
                  counters=ev.counters.as_dict(), wall_s=wall)
     rec["world_model"] = model.identity
-    write_outputs(args.out, rec, hf, result, executed, scenario)
+    write_search_outputs(args.out, rec, hf, result, executed, scenario)
     if args.json:
         print(json.dumps(rec))
     else:
         print_summary(rec, args.out)
     return 0
-
-
-def load_model(name: str):
-    from models.errors import InputError
-    from models.world_model import OracleWorldModel
-
-    if name == "oracle":
-        return OracleWorldModel()
-    try:
-        from models.neural import NeuralWorldModel
-    except ImportError:
-        raise InputError("the neural world model is not installed; use --model oracle") from None
-    return NeuralWorldModel.load()
-
-
-def write_outputs(out: Path, rec: dict, hf, result, executed, scenario) -> None:
-    from engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
-    from engine.results import write_heightfields, write_json
-
-    out.mkdir(parents=True, exist_ok=True)
-    states = [hf] + [e.after for e in executed]
-    write_heightfields(out / "piles.zarr", {"predicted": result.states, "executed": states},
-                       hf.origin, hf.cell)
-    after = min(5, len(executed))
-    plot_pile(states[after], out / "pile_after_5.png", region=scenario.region,
-              receiver=scenario.receiver,
-              title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
-    plot_subtasks(rec, out / "cycles.png")
-    plot_dig_sequence(hf, rec, out / "dig_sequence.png", region=scenario.region,
-                      receiver=scenario.receiver)
-    write_json(out / "results.json", rec)
 
 
 def print_summary(rec: dict, out: Path) -> None:

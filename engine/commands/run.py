@@ -1,0 +1,39 @@
+"""``wlplan run JOB.toml``: a batch planning job on the embedded local Ray or a cluster."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run a TOML planning job (many piles/strategies/depths)")
+    p.add_argument("job", type=Path, help="job file (see examples/*.toml)")
+    p.add_argument("--out", type=Path, required=True, help="results folder")
+    p.add_argument("--address", default=None,
+                   help="join the Ray cluster at ADDR (default: start an embedded local Ray)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker actors (default: one per CPU; 0 = no Ray, in this process)")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="Zarr state cache (default OUT/cache.zarr); share it across jobs")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from engine.job import load_job
+    from engine.runner import run_job
+    from engine.tables import print_table2
+    from models.errors import InputError
+
+    if args.workers is not None and args.workers < 0:
+        raise InputError(f"--workers must be >= 0, got {args.workers}")
+    job = load_job(args.job)  # validated before anything starts
+    records = run_job(job, args.out, workers=args.workers, address=args.address,
+                      cache_path=args.cache, progress=not args.quiet)
+    print_table2(list(records.values()))
+    req = sum(r["predictions"]["requested"] for r in records.values())
+    comp = sum(r["predictions"]["computed"] for r in records.values())
+    wall = next(iter(records.values()))["wall_clock_s_job"]
+    print(f"{len(records)} searches; predictions requested {req}, computed {comp}; "
+          f"job wall-clock {wall:.1f} s; results in {args.out}")
+    return 0

@@ -1,0 +1,181 @@
+"""Batch planning jobs: a TOML file of piles × strategies × depths, run as one job graph.
+
+A job file (see ``examples/*.toml``)::
+
+    name = "reference"
+    model = "neural"              # or "oracle" (the simulator itself: exact, slow)
+    horizon = 15                  # N; an int, or a list to sweep
+    weights = [2.0, 1.0, 1.0]
+    receiver = [-12.0, -3.0, -30.0]   # x m, y m, heading deg
+    region = [-5.0, 8.0, 0.0, 6.0]    # x_min, x_max, y_min, y_max m
+    closed_loop = false           # or [false, true]
+
+    [[sweep]]                     # one or more; keys here override the defaults above
+    piles = [0, 1, {path = "my_pile.npy"}]
+    strategies = ["nominal", "max-loading", "greedy", "tree"]
+    depths = [1, 2, 4]            # tree depths (other strategies look one step ahead)
+
+Everything is validated before any work starts; a bad file is an InputError
+naming the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from engine.scenario import PileSource, Scenario
+from engine.search import STRATEGIES, check_search
+from models.errors import InputError
+from models.scenario import DIG_REGION, HORIZON, RECEIVER_POSE, WEIGHTS, Region
+
+_TOP = {"name", "model", "horizon", "weights", "receiver", "region", "closed_loop", "piles",
+        "strategies", "depths", "sweep", "save_piles", "plots"}
+_SWEEP = {"piles", "strategies", "depths", "horizon", "weights", "closed_loop"}
+
+
+@dataclass(frozen=True)
+class SearchSpec:
+    """One search of a job: a pile, a strategy and depth, a horizon, open or closed loop."""
+
+    scenario: Scenario
+    strategy: str
+    depth: int
+    closed_loop: bool
+
+    @property
+    def label(self) -> str:
+        s = self.scenario
+        w = "" if s.weights == WEIGHTS else "-w" + "-".join(f"{v:g}" for v in s.weights)
+        loop = "-closed" if self.closed_loop else ""
+        return f"{s.pile.label()}/N{s.horizon}/{self.strategy}-d{self.depth}{w}{loop}"
+
+
+@dataclass(frozen=True)
+class Job:
+    """A validated job file."""
+
+    name: str
+    model: str
+    searches: tuple[SearchSpec, ...]
+    save_piles: bool = True  # per-cycle heightfields into the job's Zarr store
+    plots: bool = False  # per-search PNGs (slow for big sweeps)
+    source: dict = field(default_factory=dict, repr=False)
+
+
+def load_job(path: Path) -> Job:
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"job file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML: {exc}") from None
+    return parse_job(data, base=path.parent, name=path.stem)
+
+
+def parse_job(data: dict, *, base: Path = Path("."), name: str = "job") -> Job:
+    """A Job from parsed TOML; InputError naming the first problem."""
+    _unknown(data, _TOP, "job")
+    model = data.get("model", "neural")
+    if model not in ("neural", "oracle"):
+        raise InputError(f"job: model must be 'neural' or 'oracle', got {model!r}")
+    sweeps = data.get("sweep", [{}])
+    if not isinstance(sweeps, list) or not all(isinstance(s, dict) for s in sweeps):
+        raise InputError("job: [[sweep]] must be a list of tables")
+    searches: dict[str, SearchSpec] = {}
+    for i, sw in enumerate(sweeps):
+        _unknown(sw, _SWEEP, f"sweep {i + 1}")
+        merged = {k: sw.get(k, data.get(k)) for k in _SWEEP}
+        for spec in _sweep(merged, data, base, f"sweep {i + 1}"):
+            searches.setdefault(spec.label, spec)  # the same search twice runs once
+    if not searches:
+        raise InputError("job: no searches (empty piles or strategies)")
+    return Job(name=str(data.get("name", name)), model=model, searches=tuple(searches.values()),
+               save_piles=_bool(data.get("save_piles", True), "save_piles"),
+               plots=_bool(data.get("plots", False), "plots"), source=data)
+
+
+def _sweep(sw: dict, top: dict, base: Path, where: str):
+    piles = [_pile(p, base, where) for p in _list(sw["piles"] if sw["piles"] is not None
+                                                   else [0], "piles", where)]
+    strategies = _list(sw["strategies"] or ["greedy"], "strategies", where)
+    for s in strategies:
+        if s not in STRATEGIES:
+            raise InputError(f"{where}: unknown strategy {s!r}; choose from "
+                             f"{', '.join(STRATEGIES)}")
+    depths = [_int(d, "depths", where) for d in _list(sw["depths"] or [4], "depths", where)]
+    horizons = [_int(n, "horizon", where) for n in _list(sw["horizon"] or HORIZON, "horizon",
+                                                          where)]
+    loops = [_bool(v, "closed_loop") for v in _list(sw["closed_loop"] or False, "closed_loop",
+                                                     where)]
+    weights = _floats(sw["weights"] or list(WEIGHTS), 3, "weights", where)
+    receiver = _floats(top.get("receiver", [RECEIVER_POSE[0], RECEIVER_POSE[1],
+                                            math.degrees(RECEIVER_POSE[2])]), 3, "receiver", where)
+    r = top.get("region")
+    region = DIG_REGION if r is None else Region(*_floats(r, 4, "region", where))
+    for pile in piles:
+        for n in horizons:
+            sc = Scenario(pile=pile, receiver=(receiver[0], receiver[1],
+                                               math.radians(receiver[2])),
+                          region=region, horizon=n, weights=tuple(weights))
+            for strategy in strategies:
+                for d in (depths if strategy == "tree" else [1]):
+                    try:
+                        check_search(strategy, d, n)
+                    except InputError as exc:
+                        raise InputError(f"{where}: {exc}") from None
+                    for loop in loops:
+                        yield SearchSpec(sc, strategy, d, loop)
+
+
+def _pile(p, base: Path, where: str) -> PileSource:
+    if isinstance(p, bool):
+        raise InputError(f"{where}: piles entries are seeds (int) or {{path = ...}}, got {p!r}")
+    if isinstance(p, int):
+        return PileSource(seed=p)
+    if isinstance(p, dict):
+        _unknown(p, {"path", "array"}, f"{where} pile")
+        if not isinstance(p.get("path"), str):
+            raise InputError(f"{where}: a pile table needs path = \"...\"")
+        path = Path(p["path"])
+        path = path if path.is_absolute() else base / path
+        if not path.exists():
+            raise InputError(f"{where}: pile file not found: {path}")
+        return PileSource(seed=None, path=str(path), array=p.get("array"))
+    raise InputError(f"{where}: piles entries are seeds (int) or {{path = ...}}, got {p!r}")
+
+
+def _unknown(d: dict, allowed: set, where: str) -> None:
+    extra = sorted(set(d) - allowed)
+    if extra:
+        raise InputError(f"{where}: unknown key(s) {', '.join(extra)}; allowed: "
+                         f"{', '.join(sorted(allowed))}")
+
+
+def _list(v, key: str, where: str) -> list:
+    return list(v) if isinstance(v, list) else [v]
+
+
+def _int(v, key: str, where: str) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise InputError(f"{where}: {key} must be integers, got {v!r}")
+    return v
+
+
+def _bool(v, key: str) -> bool:
+    if not isinstance(v, bool):
+        raise InputError(f"job: {key} must be true or false, got {v!r}")
+    return v
+
+
+def _floats(v, n: int, key: str, where: str) -> list[float]:
+    if (not isinstance(v, list) or len(v) != n
+            or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v)):
+        raise InputError(f"{where}: {key} must be a list of {n} numbers, got {v!r}")
+    out = [float(x) for x in v]
+    if not all(math.isfinite(x) for x in out):
+        raise InputError(f"{where}: {key} must be finite, got {v!r}")
+    return out

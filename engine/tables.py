@@ -1,0 +1,28 @@
+"""Table 2 of the paper, from result records: load / V-turn / total M, T, W."""
+
+from __future__ import annotations
+
+
+def table2_rows(rec: dict) -> list[tuple]:
+    """(label, kind, load M t, T s, W MJ, V-turn T s, W MJ, total T s, W MJ, objective)."""
+    rows = []
+    for kind in ("predicted", "executed"):
+        t = rec["totals"][kind]
+        vt = t["vturn1"]["T_s"] + t["vturn2"]["T_s"]
+        vw = t["vturn1"]["W_J"] + t["vturn2"]["W_J"]
+        rows.append((f"{rec['strategy']} d={rec['depth']}", kind, t["load"]["M_kg"] / 1e3,
+                     t["load"]["T_s"], t["load"]["W_J"] / 1e6, vt, vw / 1e6, t["total"]["T_s"],
+                     t["total"]["W_J"] / 1e6, rec["objective"][kind]))
+    return rows
+
+
+def print_table2(records: list[dict]) -> None:
+    print(f"{'search':<18} {'':9} {'load':>22} {'V-turns':>15} {'total':>15} {'Σ wᵀP':>8}")
+    print(f"{'':<18} {'':9} {'M [t]':>7} {'T [s]':>7} {'W [MJ]':>6} {'T [s]':>7} {'W [MJ]':>7} "
+          f"{'T [s]':>7} {'W [MJ]':>7} {'':>8}")
+    for rec in records:
+        if len(records) > 1:
+            print(f"-- {rec.get('label', rec['pile'])}")
+        for r in table2_rows(rec):
+            print(f"{r[0]:<18} {r[1]:9} {r[2]:7.1f} {r[3]:7.0f} {r[4]:6.2f} {r[5]:7.0f} "
+                  f"{r[6]:7.2f} {r[7]:7.0f} {r[8]:7.2f} {r[9]:8.2f}")

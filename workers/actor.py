@@ -1,0 +1,69 @@
+"""Ray actors that evaluate whole batches with their own model copy and V-turn table.
+
+One CPU each (``num_cpus=1``), pinned to a core where the OS allows, with
+PyTorch and OpenCV held to one thread, so K actors use K cores without
+oversubscription. Pile states arrive as object-store references (put once by
+the coordinator) and are fetched here, never pickled per call.
+"""
+
+from __future__ import annotations
+
+import os
+
+import ray
+
+from workers import evaluation
+
+# Fault tolerance: a dead actor is restarted (without limit) and its in-flight
+# calls are retried, so a killed worker costs time, never results.
+_ACTOR_OPTIONS = dict(num_cpus=1, max_restarts=-1, max_task_retries=3)
+
+
+def _pin(index: int) -> int | None:
+    """Pin this process to one core (Linux); returns the core or None where unsupported."""
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    cores = sorted(os.sched_getaffinity(0))
+    core = cores[index % len(cores)]
+    try:
+        os.sched_setaffinity(0, {core})
+    except OSError:
+        return None
+    return core
+
+
+@ray.remote(**_ACTOR_OPTIONS)
+class EvaluationWorker:
+    """Holds a world model and a V-turn table; answers evaluate/expand batches."""
+
+    def __init__(self, model, vturn, index: int):
+        # model and vturn arrive through the object store (Ray resolves the references):
+        # every worker gets its own copy, on whatever node it runs, with no shared paths.
+        self.core = _pin(index)
+        import cv2
+        import torch
+
+        torch.set_num_threads(1)
+        cv2.setNumThreads(1)
+        self.model, self.vturn = model, vturn
+        self.calls = 0
+        self.rows = 0
+
+    def evaluate(self, state_refs: list, settings: dict) -> list:
+        states = ray.get(state_refs)
+        out = evaluation.evaluate_states(self.model, self.vturn, states, **settings)
+        self.calls += 1
+        self.rows += sum(len(r) for r in out)
+        return out
+
+    def expand(self, state_refs: list, poses, a_load) -> list:
+        states = ray.get(state_refs)
+        out = evaluation.expand_states(self.model, states, poses, a_load)
+        self.calls += 1
+        return [h.z for h in out]
+
+    def info(self) -> dict:
+        ctx = ray.get_runtime_context()
+        return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,
+                "calls": self.calls, "rows": self.rows, "model": self.model.identity}
+

@@ -1,0 +1,85 @@
+"""A pool of :class:`workers.actor.EvaluationWorker` actors on a local or remote Ray."""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+
+from models.errors import InputError
+
+
+def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
+    """Start the embedded local Ray (loopback only) or join the cluster at ``address``."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    if address is None:
+        # Must precede `import ray`: Ray then binds 127.0.0.1 only.
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    import ray
+
+    if ray.is_initialized():
+        return
+    if address is None:
+        ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
+                 log_to_driver=False, logging_level="ERROR")
+        return
+    try:
+        ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise InputError(f"cannot reach a Ray cluster at {address!r}: {exc}") from None
+
+
+class WorkerPool:
+    """K actors, each with its own world model and V-turn table, fed whole batches."""
+
+    def __init__(self, model, vturn, *, workers: int | None = None, address: str | None = None):
+        init_ray(address=address, workers=workers)
+        import ray
+
+        from workers.actor import EvaluationWorker
+
+        n = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        self._model_ref, self._vturn_ref = ray.put(model), ray.put(vturn)
+        self.actors = [EvaluationWorker.remote(self._model_ref, self._vturn_ref, i)
+                       for i in range(n)]
+        self._refs: OrderedDict[str, object] = OrderedDict()  # state hash -> ObjectRef
+        self._max_refs = 4096
+        self._next = 0
+
+    def __len__(self) -> int:
+        return len(self.actors)
+
+    def put(self, key: str, hf):
+        """An object-store reference to ``hf``, put once per content hash."""
+        import ray
+
+        ref = self._refs.get(key)
+        if ref is None:
+            ref = self._refs[key] = ray.put(hf)
+            if len(self._refs) > self._max_refs:
+                self._refs.popitem(last=False)
+        else:
+            self._refs.move_to_end(key)
+        return ref
+
+    def submit(self, method: str, *args):
+        """Send one batch to the next actor (round robin); returns a future."""
+        actor = self.actors[self._next % len(self.actors)]
+        self._next += 1
+        return getattr(actor, method).remote(*args)
+
+    def gather(self, futures: list) -> list:
+        import ray
+
+        return ray.get(futures)
+
+    def info(self) -> list[dict]:
+        import ray
+
+        return ray.get([a.info.remote() for a in self.actors])
+
+    def shutdown(self) -> None:
+        import ray
+
+        for a in self.actors:
+            ray.kill(a, no_restart=True)
+        self.actors = []
