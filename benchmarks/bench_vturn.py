@@ -1,0 +1,130 @@
+"""Benchmark the V-turn model and its look-up table (issue 3).
+
+Measures, in one run on this machine:
+1. the direct model's cost per pose (models.vturn.vturn_cost);
+2. the table build time with --workers processes (full default grid);
+3. the look-up cost per pose in a batch;
+4. table vs direct model on random off-grid poses inside the table's region
+   (median and max relative error of t1, w1, t2, w2).
+
+    python benchmarks/bench_vturn.py              # full: ~5 min on 2 cores
+    python benchmarks/bench_vturn.py --quick      # tiny grid, a few poses: seconds
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from models.vturn import vturn_cost  # noqa: E402
+from models.vturn_table import DEFAULT_GRID, TableGrid, VTurnTable, build_table  # noqa: E402
+
+
+def _direct(task) -> tuple[float, float, float, float]:
+    pose, mass = task
+    c = vturn_cost(pose, mass=mass)
+    return c.t1, c.w1, c.t2, c.w2
+
+
+def random_queries(grid: TableGrid, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """n uniform random poses [n, 3] and masses [n] kg strictly inside the grid's box."""
+    rng = np.random.default_rng(seed)
+    lo = np.array([grid.x[0], grid.y[0], grid.theta[0], grid.mass[0]])
+    hi = np.array([grid.x[-1], grid.y[-1], grid.theta[-1], grid.mass[-1]])
+    q = lo + rng.random((n, 4)) * (hi - lo)
+    return q[:, :3], q[:, 3]
+
+
+def bench_direct(n: int) -> float:
+    poses, masses = random_queries(DEFAULT_GRID, n, seed=1)
+    t0 = time.perf_counter()
+    for pose, m in zip(poses, masses, strict=True):
+        vturn_cost(pose, mass=m)
+    return (time.perf_counter() - t0) / n
+
+
+def bench_build(grid: TableGrid, workers: int) -> float:
+    t0 = time.perf_counter()
+    table = build_table(grid=grid, workers=workers, progress=False)
+    with tempfile.TemporaryDirectory() as tmp:
+        table.save(Path(tmp) / "vturn_table.zarr")
+    return time.perf_counter() - t0
+
+
+def bench_lookup(table: VTurnTable, batch: int, repeats: int) -> float:
+    poses, masses = random_queries(table.grid, batch, seed=2)
+    table.lookup(poses, masses)  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        table.lookup(poses, masses)
+    return (time.perf_counter() - t0) / (repeats * batch)
+
+
+def bench_accuracy(table: VTurnTable, n: int, workers: int) -> dict[str, np.ndarray]:
+    poses, masses = random_queries(table.grid, n, seed=3)
+    with ProcessPoolExecutor(max_workers=workers) as ex:
+        direct = np.array(list(ex.map(_direct, list(zip(poses, masses, strict=True)),
+                                      chunksize=2)))
+    looked = np.column_stack(table.lookup(poses, masses))
+    rel = np.abs(looked - direct) / np.abs(direct)
+    return {"rel": rel, "poses": poses, "masses": masses, "direct": direct, "table": looked}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="tiny grid and few poses (a smoke test)")
+    ap.add_argument("--workers", type=int, default=2, help="processes for build and accuracy")
+    ap.add_argument("--poses", type=int, default=200, help="random poses for the accuracy check")
+    ap.add_argument("--no-build", action="store_true", help="skip the full-grid build timing")
+    args = ap.parse_args(argv)
+
+    print(f"machine: {platform.processor() or platform.machine()}, nproc {os.cpu_count()}, "
+          f"python {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M %Z')}")
+    n_direct = 3 if args.quick else 20
+    print(f"direct model: {bench_direct(n_direct) * 1e3:.1f} ms/pose (mean of {n_direct})")
+
+    if args.quick:
+        grid = TableGrid.regular(x=(-1, 1, 2), y=(1, 2, 2), theta_deg=(80, 100, 2),
+                                 mass=(0, 4000, 2))
+        print(f"build, tiny {grid.shape} grid, {args.workers} workers: "
+              f"{bench_build(grid, args.workers):.1f} s")
+        table = build_table(grid=grid, workers=args.workers, progress=False)
+        n_poses = 4
+    else:
+        if not args.no_build:
+            secs = bench_build(DEFAULT_GRID, args.workers)
+            print(f"build, full {DEFAULT_GRID.shape} grid, {args.workers} workers: "
+                  f"{secs:.1f} s ({secs / 60:.2f} min; goal <= 5 min)")
+        table = VTurnTable.open_or_build(workers=args.workers)
+        n_poses = args.poses
+
+    for batch in (100, 1000, 10000):
+        us = bench_lookup(table, batch, repeats=20) * 1e6
+        print(f"lookup, batch {batch:5d}: {us:.3f} us/pose (goal <= 10 us)")
+
+    acc = bench_accuracy(table, n_poses, args.workers)
+    rel = acc["rel"] * 100
+    print(f"table vs direct on {n_poses} random off-grid poses (relative error, %):")
+    for k, name in enumerate(("t1", "w1", "t2", "w2")):
+        print(f"  {name}: median {np.median(rel[:, k]):.3f}  p95 {np.percentile(rel[:, k], 95):.3f}"
+              f"  max {rel[:, k].max():.3f}  (> 3 %: {(rel[:, k] > 3).sum()})")
+    worst = np.unravel_index(np.argmax(rel), rel.shape)
+    p = acc["poses"][worst[0]]
+    print(f"  worst: {('t1', 'w1', 't2', 'w2')[worst[1]]} at x={p[0]:.2f} m, y={p[1]:.2f} m, "
+          f"theta={math.degrees(p[2]):.1f} deg, mass={acc['masses'][worst[0]]:.0f} kg")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
