@@ -32,8 +32,6 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
             cache_path: Path | None = None, progress: bool = True, model=None) -> dict:
     """Run every search of ``job``; returns {label: result record}. Nothing is written
     before every pile, receiver and region has been checked."""
-    from tqdm import tqdm
-
     out = Path(out)
     piles = {}
     for spec in job.searches:
@@ -44,15 +42,25 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     first = job.searches[0].scenario
     model = model if model is not None else load_model(job.model)
     vturn = vturn_table_for(first, out / "vturn_cache", progress=progress)
-    out.mkdir(parents=True, exist_ok=True)
-    cache = StateCache(cache_path if cache_path is not None else out / "cache.zarr")
     if workers == 0:
         backend, pool = LocalBackend(model, vturn), None
-    else:
+    else:  # before anything is written: an unreachable cluster leaves no trace
         from workers.pool import WorkerPool
 
         pool = WorkerPool(model, vturn, workers=workers, address=address)
         backend = RayBackend(pool)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = StateCache(cache_path if cache_path is not None else out / "cache.zarr")
+    try:
+        return _drive(job, out, piles, model, vturn, backend, pool, cache, progress)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+
+
+def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool) -> dict:
+    from tqdm import tqdm
+
     coord = Coordinator(backend, model_id=model.identity, vturn_id=vturn.param_hash, cache=cache)
     total = sum(s.scenario.horizon for s in job.searches)
     t0 = time.perf_counter()
@@ -70,8 +78,6 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
                "rounds": coord.rounds, "cache": cache.stats.as_dict(),
                "workers": [] if pool is None else pool.info()}
     write_json(out / "job.json", summary)
-    if pool is not None:
-        pool.shutdown()
     return records
 
 

@@ -22,9 +22,26 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
         ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
                  log_to_driver=False, logging_level="ERROR")
         return
+    _check_reachable(address)
     try:
         ray.init(address=address, log_to_driver=False, logging_level="ERROR")
     except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise InputError(f"cannot reach a Ray cluster at {address!r}: {exc}") from None
+
+
+def _check_reachable(address: str, timeout: float = 3.0) -> None:
+    """Fail fast on a host:port nobody listens on (ray.init would retry for minutes)."""
+    import socket
+
+    if address == "auto" or "://" in address:
+        return  # resolved by Ray itself (RAY_ADDRESS, Ray Client)
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():
+        raise InputError(f"--address must be HOST:PORT, 'auto' or ray://HOST:PORT, got {address!r}")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout):
+            pass
+    except OSError as exc:
         raise InputError(f"cannot reach a Ray cluster at {address!r}: {exc}") from None
 
 

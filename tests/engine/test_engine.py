@@ -1,0 +1,205 @@
+"""The distributed engine against the serial search: same plans, cache, faults, bad jobs."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from engine import coordinator as coord_mod
+from engine.cache import StateCache
+from engine.evaluators import SerialEvaluator, run
+from engine.job import parse_job
+from engine.runner import run_job
+from engine.search import plan
+from models.pile import reference_pile
+from models.vturn_table import VTurnTable
+from models.world_model import OracleWorldModel
+
+# The simulator as world model, with two candidate actions: exact and cheap (~16 ms/prediction).
+MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5], [0.4, 0.5, 0.5, 0.0]]))
+JOB = {"model": "oracle", "horizon": 2,
+       "sweep": [{"piles": [0, 3], "strategies": ["greedy", "tree"], "depths": [2]}]}
+
+
+@pytest.fixture(scope="module")
+def table():
+    return VTurnTable.open_or_build(progress=False)
+
+
+@pytest.fixture(scope="module")
+def serial(table):
+    """Every search of JOB planned by the serial evaluator: the reference answers."""
+    out = {}
+    for spec in parse_job(JOB).searches:
+        ev = SerialEvaluator(MODEL, table)
+        hf = spec.scenario.pile.load()
+        out[spec.label] = run(plan(hf, strategy=spec.strategy, depth=spec.depth,
+                                   horizon=spec.scenario.horizon,
+                                   settings=spec.scenario.settings()), ev)
+    return out
+
+
+@pytest.fixture(scope="module")
+def ray_two_cpus():
+    from workers.pool import init_ray
+
+    init_ray(workers=2)
+    yield
+    import ray
+
+    ray.shutdown()
+
+
+def assert_same_plans(records, serial):
+    assert set(records) == set(serial)
+    for label, rec in records.items():
+        ref = serial[label].cycles
+        assert len(rec["cycles"]) == len(ref)
+        for c, r in zip(rec["cycles"], ref, strict=True):
+            d = c["dig_pose"]
+            pose = [d["x_m"], d["y_m"], np.radians(d["theta_deg"])]
+            assert np.allclose(pose, r.pose, atol=1e-9, rtol=0)
+            assert c["a_load"] == r.a_load.tolist()
+            got = [c["predicted"]["load"][k] for k in ("M_kg", "T_s", "W_J")]
+            assert np.allclose(got, r.load, rtol=1e-6, atol=0)
+            assert c["q"] == pytest.approx(r.q, rel=1e-6)
+
+
+def test_in_process_engine_equals_serial(tmp_path, serial):
+    records = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    assert_same_plans(records, serial)
+    # Shared subtrees across searches and cycles are computed once.
+    req = sum(r["predictions"]["requested"] for r in records.values())
+    comp = sum(r["predictions"]["computed"] for r in records.values())
+    assert comp < req
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
+    records = run_job(parse_job(JOB), tmp_path, workers=workers, model=MODEL, progress=False)
+    assert_same_plans(records, serial)
+    info = json.loads((tmp_path / "job.json").read_text())["workers"]
+    assert len(info) == workers and all(w["calls"] > 0 for w in info)
+
+
+def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
+    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    assert all(r["predictions"]["computed"] == 0 for r in again.values())
+    assert all(r["expansions"]["computed"] == 0 for r in again.values())
+    for label in first:
+        assert first[label]["cycles"] == again[label]["cycles"]
+
+
+def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
+    run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    chunks = sorted(p for p in (tmp_path / "cache.zarr" / "evals").glob("*/c/**/*")
+                    if p.is_file())
+    chunks[0].write_bytes(b"\x00garbage" * 8)
+    child = sorted(p for p in (tmp_path / "cache.zarr" / "children").glob("*/c/**/*")
+                   if p.is_file())
+    child[0].write_bytes(child[0].read_bytes()[:-7] + b"1234567")
+    again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    stats = json.loads((tmp_path / "job.json").read_text())["cache"]
+    assert stats["corrupt"] >= 2
+    assert sum(r["predictions"]["computed"] for r in again.values()) > 0
+    assert_same_plans(again, serial)
+
+
+def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
+    full = run_job(parse_job(JOB), tmp_path / "full", workers=0, model=MODEL, progress=False)
+    full_computed = sum(r["predictions"]["computed"] for r in full.values())
+    calls = {"n": 0}
+    original = coord_mod.LocalBackend.evaluate
+
+    def dying(self, batches):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt  # the run is killed here
+        return original(self, batches)
+
+    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
+    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", original)
+    resumed = run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
+    computed = sum(r["predictions"]["computed"] for r in resumed.values())
+    assert 0 < computed < full_computed
+    assert_same_plans(resumed, serial)
+
+
+def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table, ray_two_cpus):
+    import ray
+
+    from workers.pool import WorkerPool
+
+    pool = WorkerPool(MODEL, table, workers=2)
+    backend = coord_mod.RayBackend(pool)
+    rounds = {"n": 0}
+    original = backend.evaluate
+
+    def kill_then_evaluate(batches):
+        rounds["n"] += 1
+        if rounds["n"] == 2:
+            ray.kill(pool.actors[0], no_restart=False)  # dies mid-job; Ray restarts it
+        return original(batches)
+
+    backend.evaluate = kill_then_evaluate
+    c = coord_mod.Coordinator(backend, model_id=MODEL.identity, vturn_id=table.param_hash,
+                              cache=StateCache(None))
+    specs = parse_job(JOB).searches
+    done = c.run({s.label: plan(s.scenario.pile.load(), strategy=s.strategy, depth=s.depth,
+                                horizon=s.scenario.horizon, settings=s.scenario.settings())
+                  for s in specs})
+    pool.shutdown()
+    assert rounds["n"] >= 2
+    for label, (result, _) in done.items():
+        ref = serial[label]
+        assert [c.pose.tolist() for c in result.cycles] == [c.pose.tolist() for c in ref.cycles]
+
+
+def test_memory_cache_is_bounded():
+    hf = reference_pile(0)
+    cache = StateCache(None, memory_bytes=3 * hf.z.nbytes)
+    for i in range(10):
+        cache.put_child(f"{i:064x}", hf)
+    assert len(cache) == 3
+
+
+def wlplan(*args, cwd):
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    return subprocess.run([sys.executable, "-m", "engine.cli", *args], capture_output=True,
+                          text=True, env=env, cwd=cwd, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ('model = "oracle"\nbogus = 1\n', "unknown key(s) bogus"),
+        ('model = "oracle"\nhorizon = "15"\n', "horizon must be integers"),
+        ('model = "oracle"\nhorizon = 5\n[[sweep]]\nstrategies = ["tree"]\ndepths = [6]\n',
+         "exceeds the horizon"),
+        ('model = "oracle"\n[[sweep]]\npiles = [{path = "missing.npy"}]\n', "not found"),
+        ('model = "oracle"\n[[sweep]]\nstrategies = ["fast"]\n', "unknown strategy"),
+        ('model = "oracle"\nweights = [1, 2]\n', "weights must be a list of 3"),
+        ('model = "oracle"\nreceiver = [0.0, 5.0, 0.0]\n', "inside the pile"),
+        ("model = \n", "not valid TOML"),
+    ],
+)
+def test_bad_job_files_fail_before_any_work(tmp_path, text, message):
+    (tmp_path / "job.toml").write_text(text)
+    r = wlplan("run", "job.toml", "--out", "out", "--workers", "0", cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and "Traceback" not in r.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_unreachable_address_is_a_clear_error(tmp_path):
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+    r = wlplan("run", "job.toml", "--out", "out", "--address", "127.0.0.1:9", cwd=tmp_path)
+    assert r.returncode == 2 and "cannot reach a Ray cluster" in r.stderr
+    assert not Path(tmp_path / "out").exists()
