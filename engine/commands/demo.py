@@ -1,60 +1,53 @@
-"""``wlplan demo``: the reference scenario as far as the engine goes today.
+"""``wlplan demo``: the reference scenario as one job (the README's main command).
 
-Pile 0 of the reference scenario: its listup candidates, one loading with the
-paper's initial action a_load = [1, 0, 0.5, 0.5] at each, executed in the
-reference simulator, and the pile rendered with its candidates.
+Pile 0 of SPEC §2, N = 15: the nominal, max-loading, greedy and tree (d = 4)
+strategies planned together as one job graph on the embedded local Ray with the
+shipped world model, every plan executed in the reference simulator, and a
+Table-2-like table printed, predicted beside executed.
 """
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
+
+REFERENCE_JOB = {
+    "name": "reference",
+    "horizon": 15,
+    "plots": True,
+    "sweep": [{"piles": [0], "strategies": ["nominal", "max-loading", "greedy", "tree"],
+               "depths": [4]}],
+}
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="run the reference scenario (pile 0) and print a table")
+    p = sub.add_parser("demo", help="plan the reference scenario (pile 0, four strategies)")
     p.add_argument("--seed", type=int, default=0, help="reference pile seed")
-    p.add_argument("--out", type=Path, default=Path("out/demo"), help="folder for results")
+    p.add_argument("--cycles", type=int, default=15, help="horizon N (default 15)")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="results folder")
+    p.add_argument("--workers", type=int, default=None,
+                   help="Ray worker actors (default: one per CPU; 0 = in this process)")
+    p.add_argument("--model", choices=("neural", "oracle"), default="neural",
+                   help="world model (oracle = the simulator itself: exact but slow)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
-    from tqdm import tqdm
+    from engine.job import parse_job
+    from engine.runner import run_job
+    from engine.tables import print_table2
 
-    from engine.plots import plot_pile
-    from models.listup import listup
-    from models.pile import reference_pile
-    from models.scenario import DIG_REGION, RECEIVER_POSE, load_cost
-    from models.simulator import A_LOAD_INITIAL, simulate
-
-    hf = reference_pile(args.seed)
-    cands = listup(hf)
-    rows = []
-    for i, pose in enumerate(tqdm(cands, desc="loadings", unit="dig", leave=False)):
-        r = simulate(hf, pose, A_LOAD_INITIAL)
-        rows.append({
-            "candidate": i, "x_m": pose[0], "y_m": pose[1], "theta_deg": math.degrees(pose[2]),
-            "mass_kg": r.mass, "time_s": r.time, "work_J": r.work,
-            "load_cost": float(load_cost(r.mass, r.time, r.work)), "balance_m3": r.balance,
-        })
-    best = min(rows, key=lambda r: r["load_cost"])
-    print(f"reference pile {args.seed}: {hf.volume():.1f} m3, {len(cands)} listup candidates, "
-          f"a_load = {list(A_LOAD_INITIAL)}")
-    print(f"{'#':>3} {'x [m]':>7} {'y [m]':>6} {'θ [deg]':>8} {'M [t]':>6} {'T [s]':>6} "
-          f"{'W [MJ]':>7} {'wᵀP_load':>9}")
-    for r in rows:
-        mark = " *" if r is best else ""
-        print(f"{r['candidate']:>3} {r['x_m']:7.2f} {r['y_m']:6.2f} {r['theta_deg']:8.1f} "
-              f"{r['mass_kg'] / 1e3:6.2f} {r['time_s']:6.2f} {r['work_J'] / 1e6:7.3f} "
-              f"{r['load_cost']:9.3f}{mark}")
-    print("* best candidate by loading cost (paper WA320-7: ≈ 4.3 t, 13 s, 0.41 MJ per loading)")
-    args.out.mkdir(parents=True, exist_ok=True)
-    tmp = args.out / "loadings.json.tmp"
-    tmp.write_text(json.dumps({"seed": args.seed, "a_load": list(A_LOAD_INITIAL),
-                               "loadings": rows}, indent=1))
-    tmp.replace(args.out / "loadings.json")
-    plot_pile(hf, args.out / "pile.png", region=DIG_REGION, receiver=RECEIVER_POSE,
-              candidates=cands, title=f"reference pile {args.seed}")
-    print(f"wrote {args.out / 'loadings.json'} and {args.out / 'pile.png'}")
+    spec = dict(REFERENCE_JOB, model=args.model, horizon=args.cycles)
+    spec["sweep"] = [dict(REFERENCE_JOB["sweep"][0], piles=[args.seed],
+                          depths=[min(4, args.cycles)])]
+    job = parse_job(spec, name="reference")
+    records = run_job(job, args.out, workers=args.workers)
+    print(f"reference scenario, pile {args.seed}, N = {args.cycles} "
+          f"(paper Table 2: greedy 64.4 t; 197 s / 6.2 MJ loading, 421 s / 9.3 MJ V-turns, "
+          f"694 s / 15.5 MJ total)")
+    print_table2(list(records.values()))
+    req = sum(r["predictions"]["requested"] for r in records.values())
+    comp = sum(r["predictions"]["computed"] for r in records.values())
+    wall = next(iter(records.values()))["wall_clock_s_job"]
+    print(f"predictions requested {req}, computed {comp}; job wall-clock {wall:.1f} s; "
+          f"results, piles and plots in {args.out}")
     return 0

@@ -66,12 +66,17 @@ def test_pile_renders_png(tmp_path):
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_demo_runs_the_reference_scenario(tmp_path):
-    r = wlplan("demo", "--out", str(tmp_path / "demo"))
+def test_demo_runs_the_reference_scenario_as_one_job(tmp_path):
+    # A short horizon with the simulator as world model keeps this quick; the real demo
+    # (N = 15, shipped networks) is the README's first command.
+    r = wlplan("demo", "--out", str(tmp_path / "demo"), "--cycles", "1", "--model", "oracle",
+               "--workers", "0")
     assert r.returncode == 0, r.stderr
-    data = json.loads((tmp_path / "demo" / "loadings.json").read_text())
-    assert 12 <= len(data["loadings"]) <= 16
-    assert (tmp_path / "demo" / "pile.png").exists()
+    for strategy in ("nominal", "max-loading", "greedy", "tree"):
+        assert strategy in r.stdout
+    recs = sorted((tmp_path / "demo").glob("seed-0/N1/*/results.json"))
+    assert len(recs) == 4
+    assert (tmp_path / "demo" / "job.json").exists()
 
 
 def test_simulator_benchmark_runs(tmp_path):

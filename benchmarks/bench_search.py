@@ -1,0 +1,56 @@
+"""One planning step (the first action) at d = 1, 4 and 15, serial vs batched, in one run.
+
+    python benchmarks/bench_search.py [--depths 1 4 15] [--model neural|oracle]
+
+Pile 0, N = 15. The paper's figures for the first action: 0.9 s, 43 s and 232 s
+(serial, 73.5 ms per prediction on an i7-8700K + RTX 2070 SUPER).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--depths", type=int, nargs="+", default=[1, 4, 15])
+    ap.add_argument("--model", choices=("neural", "oracle"), default="neural")
+    args = ap.parse_args(argv)
+
+    import numpy as np
+    import torch
+
+    from engine.evaluators import BatchedEvaluator, SerialEvaluator, run
+    from engine.runner import load_model
+    from engine.search import Settings, decide
+    from models.pile import reference_pile
+    from models.vturn_table import VTurnTable
+    from models.world_model import OracleWorldModel
+
+    torch.set_num_threads(1)  # one core, as the paper's per-prediction figure
+    model = (OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
+             if args.model == "oracle" else load_model("neural"))
+    table = VTurnTable.open_or_build(progress=False)
+    hf = reference_pile(0)
+    print(f"machine: {platform.machine()}, {os.cpu_count()} cores (torch 1 thread), Python "
+          f"{platform.python_version()}; world model {model.identity}")
+    print(f"{'d':>3} {'serial [s]':>11} {'batched [s]':>12} {'x':>6} {'requested':>10} "
+          f"{'computed (batched)':>19} {'same choice':>12}")
+    for d in args.depths:
+        out = {}
+        for name, cls in (("serial", SerialEvaluator), ("batched", BatchedEvaluator)):
+            ev = cls(model, table)
+            t0 = time.perf_counter()
+            dec = run(decide(hf, strategy="tree", depth=d, remaining=15, settings=Settings()), ev)
+            out[name] = (time.perf_counter() - t0, ev.counters, dec.index)
+        (ts, cs, i_s), (tb, cb, i_b) = out["serial"], out["batched"]
+        print(f"{d:>3} {ts:11.2f} {tb:12.2f} {ts / tb:6.1f} {cs.requested:>10} "
+              f"{cb.computed:>19} {str(i_s == i_b):>12}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
