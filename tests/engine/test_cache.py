@@ -1,0 +1,46 @@
+import numpy as np
+
+from engine.cache import StateCache, eval_key, expand_key, pack, prune, state_hash, unpack
+from engine.search import Candidates, Settings
+from models.listup import listup
+from models.pile import reference_pile
+from models.simulator import A_LOAD_INITIAL, simulate
+
+
+def test_transposed_digs_far_apart_reach_the_same_state():
+    """Loadings whose disturbed areas do not overlap commute bit for bit, so A-then-B and
+    B-then-A share one cache entry."""
+    hf = reference_pile(0)
+    a, b = listup(hf)[0], listup(hf)[-1]
+    ab = simulate(simulate(hf, a, A_LOAD_INITIAL).heightfield, b, A_LOAD_INITIAL).heightfield
+    ba = simulate(simulate(hf, b, A_LOAD_INITIAL).heightfield, a, A_LOAD_INITIAL).heightfield
+    assert state_hash(ab) == state_hash(ba)
+    assert state_hash(ab) != state_hash(hf)
+
+
+def test_keys_depend_on_everything_an_answer_depends_on():
+    h = state_hash(reference_pile(0))
+    base = eval_key(h, "model-a", "vturn-a", Settings())
+    assert base == eval_key(h, "model-a", "vturn-a", Settings())
+    assert base != eval_key(h, "model-b", "vturn-a", Settings())
+    assert base != eval_key(h, "model-a", "vturn-b", Settings())
+    assert base != eval_key(h, "model-a", "vturn-a", Settings(weights=(2.0, 1.0, 4.0)))
+    p, a = np.array([0.0, 1.0, 1.5]), np.array(A_LOAD_INITIAL)
+    assert expand_key(h, "m", p, a) != expand_key(h, "m", p, a * 0.5)
+
+
+def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
+    c = Candidates(np.ones((4, 3)), np.zeros((4, 4)), np.full((4, 3), 2.0), np.full((4, 4), 3.0))
+    assert np.array_equal(pack(unpack(pack(c))), pack(c))
+    cache = StateCache(tmp_path / "c.zarr")
+    hf = reference_pile(1)
+    for i in range(6):
+        cache.put_child(f"{i:064x}", hf)
+    cache.put_eval("e" * 64, c)
+    fresh = StateCache(tmp_path / "c.zarr")
+    assert np.array_equal(fresh.get_child(f"{3:064x}", hf).z, hf.z)
+    assert np.array_equal(pack(fresh.get_eval("e" * 64)), pack(c))
+    assert fresh.stats.hits_disk == 2
+    removed, used = prune(tmp_path / "c.zarr", 1)
+    assert removed == 7 and used <= 1
+    assert StateCache(tmp_path / "c.zarr").get_eval("e" * 64) is None
