@@ -49,6 +49,7 @@ def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan
                          "theta_deg": math.degrees(float(c.pose[2]))},
             "a_load": [float(v) for v in c.a_load],
             "candidates": c.n_candidates,
+            "predictions_requested": c.predictions,
             "q": c.q,
             "predicted": _split(c.load, c.vturn),
             "executed": _split(e.load, e.vturn),

@@ -101,6 +101,7 @@ class Decision:
     candidates: Candidates
     q: np.ndarray  # [I] Eq. Q value of every candidate (or the strategy's one-step cost)
     child: Heightfield | None  # the predicted next pile, when the search already expanded it
+    predictions: int = 0  # (state, candidate) pairs this step asked for (SPEC §4)
 
 
 @dataclass(frozen=True)
@@ -113,6 +114,7 @@ class Cycle:
     vturn: np.ndarray  # [4] t1 s, w1 J, t2 s, w2 J
     q: float  # Eq. Q value of the chosen candidate
     n_candidates: int
+    predictions: int = 0  # requested predictions of this cycle's decision
 
 
 @dataclass(frozen=True)
@@ -159,24 +161,25 @@ def decide(
     one_step = "greedy" if strategy == "tree" else strategy
     q = top.cost(one_step, settings).astype(np.float64)
     levels = min(depth, remaining) - 1 if strategy == "tree" else 0
-    child = None
+    child, count = None, len(top)
     if levels > 0:
         children = yield Expand((state,) * len(top), top.poses, top.a_load)
-        frontier = list(children)
-        q = q + (yield from _rollout(frontier, levels, settings))
-        child_of = children
+        rollout, asked = yield from _rollout(list(children), levels, settings)
+        q, count = q + rollout, count + asked
     i = first_argmin(q)
     if levels > 0:
-        child = child_of[i]
-    return Decision(i, top, q, child)
+        child = children[i]
+    return Decision(i, top, q, child, count)
 
 
 def _rollout(frontier: list[Heightfield], levels: int, settings: Settings):
-    """Greedy continuation cost [K] for ``levels`` more loadings from each frontier pile."""
-    total = np.zeros(len(frontier))
+    """Greedy continuation cost [K] for ``levels`` more loadings from each frontier pile,
+    and the number of predictions asked for."""
+    total, asked = np.zeros(len(frontier)), 0
     penalty = settings.weights[0] * settings.norm.M0 / settings.norm.M_min  # an empty bucket
     for level in range(levels):
         evals = yield Evaluate(tuple(frontier), settings)
+        asked += sum(len(c) for c in evals)
         picks = []
         for k, c in enumerate(evals):
             if len(c) == 0:
@@ -199,7 +202,7 @@ def _rollout(frontier: list[Heightfield], levels: int, settings: Settings):
         )
         for k, h in zip(alive, nxt, strict=True):
             frontier[k] = h
-    return total
+    return total, asked
 
 
 def plan(
@@ -238,7 +241,7 @@ def plan(
 def cycle_of(d: Decision) -> Cycle:
     c, i = d.candidates, d.index
     return Cycle(c.poses[i].copy(), c.a_load[i].copy(), c.load[i].copy(), c.vturn[i].copy(),
-                 float(d.q[i]), len(c))
+                 float(d.q[i]), len(c), d.predictions)
 
 
 def resolve_settings(strategy: str, settings: Settings, nominal_pile: Heightfield | None):

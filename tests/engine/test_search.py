@@ -110,7 +110,11 @@ def test_requested_predictions_follow_the_greedy_rollout_count(depth, horizon):
     run(plan(empty_pile(), strategy="tree", depth=depth, horizon=horizon), ev)
     # Per cycle n (remaining r = N - n): K top-level candidates, then for each of the
     # K children a greedy rollout over min(d, r) - 1 levels of K candidates each.
-    want = sum(K + (min(depth, horizon - n) - 1) * K * K for n in range(horizon))
+    per_cycle = [K + (min(depth, horizon - n) - 1) * K * K for n in range(horizon)]
+    result = run(plan(empty_pile(), strategy="tree", depth=depth, horizon=horizon),
+                 evaluator(FakeModel(0)))
+    assert [c.predictions for c in result.cycles] == per_cycle
+    want = sum(per_cycle)
     assert ev.counters.requested == want
     assert ev.counters.computed < want or depth == 1
 
