@@ -26,6 +26,7 @@ _COMMANDS = (
     "engine.commands.plan",
     "engine.commands.run",
     "engine.commands.cache",
+    "engine.commands.report",
 )
 
 

@@ -32,6 +32,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
             cache_path: Path | None = None, progress: bool = True, model=None) -> dict:
     """Run every search of ``job``; returns {label: result record}. Nothing is written
     before every pile, receiver and region has been checked."""
+    t_start = time.perf_counter()
     out = Path(out)
     piles = {}
     for spec in job.searches:
@@ -52,13 +53,14 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     out.mkdir(parents=True, exist_ok=True)
     cache = StateCache(cache_path if cache_path is not None else out / "cache.zarr")
     try:
-        return _drive(job, out, piles, model, vturn, backend, pool, cache, progress)
+        return _drive(job, out, piles, model, vturn, backend, pool, cache, progress, t_start)
     finally:
         if pool is not None:
             pool.shutdown()
 
 
-def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool) -> dict:
+def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
+           t_start: float) -> dict:
     from tqdm import tqdm
 
     coord = Coordinator(backend, model_id=model.identity, vturn_id=vturn.param_hash, cache=cache)
@@ -76,7 +78,8 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool) 
                                       model, out, job, wall)
     summary = {"job": job.name, "searches": list(records), "wall_clock_s": wall,
                "rounds": coord.rounds, "cache": cache.stats.as_dict(),
-               "workers": [] if pool is None else pool.info()}
+               "workers": [] if pool is None else pool.info(),
+               "total_wall_clock_s": time.perf_counter() - t_start}
     write_json(out / "job.json", summary)
     return records
 

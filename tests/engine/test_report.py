@@ -1,0 +1,41 @@
+import json
+import re
+
+import numpy as np
+import pytest
+
+from engine.job import parse_job
+from engine.report import write_report
+from engine.runner import run_job
+from models.world_model import OracleWorldModel
+
+MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    out = tmp_path_factory.mktemp("study")
+    job = {"model": "oracle", "horizon": 2, "sweep": [
+        {"piles": [0, 1], "strategies": ["nominal", "max-loading", "greedy", "tree"],
+         "depths": [1, 2]},
+        {"piles": [0], "strategies": ["greedy"], "closed_loop": True},
+        {"piles": [0], "strategies": ["greedy"], "weights": [2.0, 1.0, 4.0]},
+    ]}
+    run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)
+    return out
+
+
+def test_report_numbers_come_from_the_results(results, tmp_path):
+    path = write_report(results, tmp_path / "report")
+    text = path.read_text()
+    for title in ("Table 2", "Fig. 5", "Fig. 6", "Fig. 9", "open vs closed", "Weight sweep",
+                  "Wall-clock"):
+        assert title in text
+    # The greedy executed mean load mass in Table 2 equals the mean over the JSON records.
+    recs = [json.loads(p.read_text()) for p in results.glob("seed-*/N2/greedy-d1/results.json")]
+    want = np.mean([r["totals"]["executed"]["load"]["M_kg"] for r in recs]) / 1e3
+    row = re.search(r"\| greedy d=1 \| executed \| ([0-9.]+) \|", text)
+    assert row and float(row.group(1)) == pytest.approx(want, abs=0.05)
+    for png in ("depth_sweep.png", "predictions_per_cycle.png", "after5_greedy.png",
+                "cycles_nominal.png", "dig_sequence_d1.png"):
+        assert (tmp_path / "report" / "figures" / png).exists()
