@@ -14,10 +14,10 @@ miss (the caller recomputes and overwrites), never used.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import shutil
-import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,14 +73,23 @@ class CacheStats:
 
 
 class StateCache:
-    """Two-level cache: an LRU dict capped in bytes, over an optional Zarr store."""
+    """Two-level cache: an LRU dict capped in bytes, over an optional Zarr store.
 
-    def __init__(self, path: Path | None = None, *, memory_bytes: int = 512 << 20,
-                 disk_bytes: int | None = None):
+    On disk, the entries computed in one coordinator round are written together
+    by :meth:`flush` as one *segment* per kind (an [K, ...] Zarr array, one chunk
+    per pile state), then appended to ``index.jsonl`` (key → segment, rows,
+    SHA-256). A segment whose write was interrupted is never indexed, so it is
+    never read; an indexed entry whose bytes no longer match is reported and
+    recomputed.
+    """
+
+    def __init__(self, path: Path | None = None, *, memory_bytes: int = 512 << 20):
         self.path = None if path is None else Path(path)
-        self.memory_bytes, self.disk_bytes = memory_bytes, disk_bytes
+        self.memory_bytes = memory_bytes
         self._mem: OrderedDict[str, tuple] = OrderedDict()
         self._mem_size = 0
+        self._pending: dict[str, list] = {"evals": [], "children": []}
+        self._index: dict[str, dict] = {}
         self.stats = CacheStats()
         self._root = None
         if self.path is not None:
@@ -91,6 +100,9 @@ class StateCache:
             for g in ("evals", "children"):
                 if g not in self._root:
                     self._root.create_group(g)
+            self._index = _read_index(self.path / "index.jsonl")
+            self._segments = 1 + max((int(e["s"].split("-")[1]) for e in self._index.values()),
+                                     default=0)
 
     # --- public face --------------------------------------------------------------------
 
@@ -106,14 +118,29 @@ class StateCache:
         hit = self._get("children", key)
         if hit is None:
             return None
-        z, attrs = hit
         from models.heightfield import Heightfield
 
-        return Heightfield(z, tuple(attrs.get("origin", like.origin)),
-                           attrs.get("cell", like.cell))
+        return Heightfield(hit[0], like.origin, like.cell)
 
     def put_child(self, key: str, hf) -> None:
-        self._put("children", key, hf.z, {"origin": list(hf.origin), "cell": hf.cell})
+        self._put("children", key, hf.z, {})
+
+    def flush(self) -> None:
+        """Write the entries put since the last flush to disk (one segment per kind)."""
+        if self._root is None:
+            return
+        lines = []
+        for group, items in self._pending.items():
+            if items:
+                lines += self._write_segment(group, items)
+        self._pending = {"evals": [], "children": []}
+        if lines:
+            with open(self.path / "index.jsonl", "a") as f:
+                f.write("".join(json.dumps(e) + "\n" for e in lines))
+                f.flush()
+                os.fsync(f.fileno())
+            for e in lines:
+                self._index[e["k"]] = e
 
     def __len__(self) -> int:
         return len(self._mem)
@@ -126,8 +153,8 @@ class StateCache:
             self._mem.move_to_end(mk)
             self.stats.hits_memory += 1
             return self._mem[mk]
-        if self._root is not None:
-            got = self._read(group, key)
+        if self._root is not None and mk in self._index:
+            got = self._read(group, key, self._index[mk])
             if got is not None:
                 self.stats.hits_disk += 1
                 self._remember(mk, got)
@@ -135,36 +162,52 @@ class StateCache:
         self.stats.misses += 1
         return None
 
-    def _read(self, group: str, key: str):
+    def _read(self, group: str, key: str, entry: dict):
         try:
-            node = self._root[group]
-            if key not in node:
-                return None
-            arr = node[key]
-            data = np.asarray(arr[...])
-            attrs = dict(arr.attrs)
-            ok = attrs.get("sha256") == _digest(data)
+            arr = self._root[group][entry["s"]]
+            if group == "children":
+                data = np.asarray(arr[entry["a"]])
+            else:
+                data = np.asarray(arr[entry["a"] : entry["b"]])
+            ok = entry["h"] == _digest(data)
+            why = "checksum mismatch"
         except Exception as exc:  # a damaged entry can fail in many ways; none is usable
-            ok, data, attrs = False, None, {"error": repr(exc)}
+            ok, data, why = False, None, repr(exc)
         if not ok:
             self.stats.corrupt += 1
-            log.warning("cache entry %s/%s is corrupt (%s); recomputing it", group, key[:12],
-                        attrs.get("error", "checksum mismatch"))
+            log.warning("cache entry %s/%s is corrupt (%s); recomputing it", group, key[:12], why)
+            self._index.pop(group + "/" + key, None)
             return None
-        return data, attrs
+        return data, {}
 
     def _put(self, group: str, key: str, data: np.ndarray, attrs: dict) -> None:
         data = np.ascontiguousarray(data)
         self._remember(group + "/" + key, (data, attrs))
-        if self._root is None:
-            return
+        if self._root is not None:
+            self._pending[group].append((key, data))
+            self.stats.writes += 1
+
+    def _write_segment(self, group: str, items: list) -> list[dict]:
+        name = f"seg-{self._segments:06d}"
+        self._segments += 1
         node = self._root[group]
-        arr = node.create_array(key, shape=data.shape, dtype=data.dtype, chunks=data.shape,
-                                overwrite=True)
-        arr[...] = data
-        # Checksum written last: an entry interrupted mid-write fails its check on read.
-        arr.attrs.update({**attrs, "sha256": _digest(data), "written": time.time()})
-        self.stats.writes += 1
+        if group == "children":
+            stack = np.stack([d for _, d in items])
+            arr = node.create_array(name, shape=stack.shape, dtype=stack.dtype,
+                                    chunks=(1, *stack.shape[1:]), overwrite=True)
+            arr[...] = stack
+            spans = [(i, i + 1) for i in range(len(items))]
+        else:
+            rows = np.concatenate([d for _, d in items]).reshape(-1, 14)
+            arr = node.create_array(name, shape=rows.shape, dtype=rows.dtype,
+                                    chunks=(max(len(rows), 1), 14), overwrite=True)
+            arr[...] = rows
+            at, spans = 0, []
+            for _, d in items:
+                spans.append((at, at + len(d)))
+                at += len(d)
+        return [{"k": group + "/" + k, "s": name, "a": a, "b": b, "h": _digest(d)}
+                for (k, d), (a, b) in zip(items, spans, strict=True)]
 
     def _remember(self, mk: str, value: tuple) -> None:
         size = value[0].nbytes
@@ -176,6 +219,19 @@ class StateCache:
         while self._mem_size > self.memory_bytes and len(self._mem) > 1:
             _, old = self._mem.popitem(last=False)
             self._mem_size -= old[0].nbytes
+
+
+def _read_index(path: Path) -> dict[str, dict]:
+    """key → entry; a line cut short by an interrupted append is skipped."""
+    index = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                e = json.loads(line)
+                index[e["k"]] = e
+            except (ValueError, KeyError, TypeError):
+                log.warning("skipping a damaged line of %s", path)
+    return index
 
 
 def _digest(data: np.ndarray) -> str:
@@ -190,25 +246,25 @@ def disk_usage(path: Path) -> int:
 
 
 def prune(path: Path, max_bytes: int) -> tuple[int, int]:
-    """Delete the oldest entries until the store holds at most ``max_bytes``.
+    """Delete the oldest segments until the store holds at most ``max_bytes``.
 
-    Returns (entries removed, bytes now used). Safe while no job writes to it.
+    Returns (segments removed, bytes now used). Run it while no job writes to the store.
     """
     path = Path(path)
-    entries = []
-    for group in ("evals", "children"):
-        g = path / group
-        if g.is_dir():
-            for e in g.iterdir():
-                if e.is_dir():
-                    size = sum(f.stat().st_size for f in e.rglob("*") if f.is_file())
-                    entries.append((os.path.getmtime(e), size, e))
-    used = sum(s for _, s, _ in entries)
-    removed = 0
-    for _, size, e in sorted(entries):
+    segs = sorted((e.name, e) for g in ("evals", "children") if (path / g).is_dir()
+                  for e in (path / g).iterdir() if e.is_dir())
+    used = disk_usage(path)
+    removed, gone = 0, set()
+    for name, seg in segs:
         if used <= max_bytes:
             break
-        shutil.rmtree(e, ignore_errors=True)
-        used -= size
+        used -= disk_usage(seg)
+        shutil.rmtree(seg, ignore_errors=True)
+        gone.add(name)
         removed += 1
-    return removed, used
+    if gone:
+        index = {k: e for k, e in _read_index(path / "index.jsonl").items() if e["s"] not in gone}
+        tmp = path / "index.jsonl.tmp"
+        tmp.write_text("".join(json.dumps(e) + "\n" for e in index.values()))
+        os.replace(tmp, path / "index.jsonl")
+    return removed, disk_usage(path)

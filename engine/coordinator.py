@@ -92,6 +92,7 @@ class Coordinator:
         while live:
             self.rounds += 1
             answers = self._round(live)
+            self.cache.flush()  # this round's new entries reach disk together
             for label in list(live):
                 self._advance(label, live[label], answers[label], live, done)
         return done

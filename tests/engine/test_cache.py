@@ -37,10 +37,12 @@ def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
     for i in range(6):
         cache.put_child(f"{i:064x}", hf)
     cache.put_eval("e" * 64, c)
+    assert StateCache(tmp_path / "c.zarr").get_eval("e" * 64) is None  # not flushed yet
+    cache.flush()
     fresh = StateCache(tmp_path / "c.zarr")
     assert np.array_equal(fresh.get_child(f"{3:064x}", hf).z, hf.z)
     assert np.array_equal(pack(fresh.get_eval("e" * 64)), pack(c))
     assert fresh.stats.hits_disk == 2
     removed, used = prune(tmp_path / "c.zarr", 1)
-    assert removed == 7 and used <= 1
+    assert removed == 2 and used < 10_000  # both segments; the index and metadata remain
     assert StateCache(tmp_path / "c.zarr").get_eval("e" * 64) is None
