@@ -9,6 +9,7 @@ A job file (see ``examples/*.toml``)::
     receiver = [-12.0, -3.0, -30.0]   # x m, y m, heading deg
     region = [-5.0, 8.0, 0.0, 6.0]    # x_min, x_max, y_min, y_max m
     closed_loop = false           # or [false, true]
+    save_piles = true             # per-cycle heightfields (Zarr) beside each result
 
     [[sweep]]                     # one or more; keys here override the defaults above
     piles = [0, 1, {path = "my_pile.npy"}]
@@ -33,7 +34,7 @@ from models.scenario import DIG_REGION, HORIZON, RECEIVER_POSE, WEIGHTS, Region
 
 _TOP = {"name", "model", "horizon", "weights", "receiver", "region", "closed_loop", "piles",
         "strategies", "depths", "sweep", "save_piles", "plots"}
-_SWEEP = {"piles", "strategies", "depths", "horizon", "weights", "closed_loop"}
+_SWEEP = {"piles", "strategies", "depths", "horizon", "weights", "closed_loop", "save_piles"}
 
 
 @dataclass(frozen=True)
@@ -44,6 +45,7 @@ class SearchSpec:
     strategy: str
     depth: int
     closed_loop: bool
+    save_piles: bool = True  # per-cycle heightfields into the search's Zarr store
 
     @property
     def label(self) -> str:
@@ -60,7 +62,6 @@ class Job:
     name: str
     model: str
     searches: tuple[SearchSpec, ...]
-    save_piles: bool = True  # per-cycle heightfields into the job's Zarr store
     plots: bool = False  # per-search PNGs (slow for big sweeps)
     source: dict = field(default_factory=dict, repr=False)
 
@@ -89,12 +90,13 @@ def parse_job(data: dict, *, base: Path = Path("."), name: str = "job") -> Job:
     for i, sw in enumerate(sweeps):
         _unknown(sw, _SWEEP, f"sweep {i + 1}")
         merged = {k: sw.get(k, data.get(k)) for k in _SWEEP}
+        if merged["save_piles"] is None:
+            merged["save_piles"] = True
         for spec in _sweep(merged, data, base, f"sweep {i + 1}"):
             searches.setdefault(spec.label, spec)  # the same search twice runs once
     if not searches:
         raise InputError("job: no searches (empty piles or strategies)")
     return Job(name=str(data.get("name", name)), model=model, searches=tuple(searches.values()),
-               save_piles=_bool(data.get("save_piles", True), "save_piles"),
                plots=_bool(data.get("plots", False), "plots"), source=data)
 
 
@@ -112,6 +114,7 @@ def _sweep(sw: dict, top: dict, base: Path, where: str):
     loops = [_bool(v, "closed_loop") for v in _list(sw["closed_loop"] or False, "closed_loop",
                                                      where)]
     weights = _floats(sw["weights"] or list(WEIGHTS), 3, "weights", where)
+    save = _bool(sw["save_piles"], "save_piles")
     receiver = _floats(top.get("receiver", [RECEIVER_POSE[0], RECEIVER_POSE[1],
                                             math.degrees(RECEIVER_POSE[2])]), 3, "receiver", where)
     r = top.get("region")
@@ -128,7 +131,7 @@ def _sweep(sw: dict, top: dict, base: Path, where: str):
                     except InputError as exc:
                         raise InputError(f"{where}: {exc}") from None
                     for loop in loops:
-                        yield SearchSpec(sc, strategy, d, loop)
+                        yield SearchSpec(sc, strategy, d, loop, save)
 
 
 def _pile(p, base: Path, where: str) -> PileSource:

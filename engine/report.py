@@ -149,12 +149,18 @@ def _fig_per_cycle(recs: list[dict], path: Path, horizon: int) -> None:
     plt.close(fig)
 
 
-def _pile_after(rec: dict, k: int):
+def _pile_after(rec: dict, k: int, recs: list[dict] = ()):
+    """The executed pile after k loadings, from the stored heightfields. For k = 0 any
+    record of the same pile will do (they share the initial state)."""
     import zarr
 
     from models.heightfield import Heightfield
 
     p = Path(rec["_dir"]) / "piles.zarr"
+    if not p.exists() and k == 0:
+        same = [r for r in recs if r["pile"] == rec["pile"]
+                and (Path(r["_dir"]) / "piles.zarr").exists()]
+        p = Path(same[0]["_dir"]) / "piles.zarr" if same else p
     if not p.exists():
         return None
     arr = zarr.open_group(str(p), mode="r")["executed"]
@@ -233,7 +239,7 @@ def _figs_for_pile(recs, horizon, fig, plot_pile, plot_subtasks, plot_dig_sequen
                 and (r["strategy"] == "tree" or d == 1)]
         tree.sort(key=lambda r: r["strategy"] != "tree")
         if tree:
-            hf = _pile_after(tree[0], 0)
+            hf = _pile_after(tree[0], 0, recs)
             if hf is not None:
                 plot_dig_sequence(hf, tree[0], fig / f"dig_sequence_d{d}.png", region=region,
                                   receiver=receiver)

@@ -104,7 +104,7 @@ def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall:
     rec["label"] = spec.label
     rec["wall_clock_s_job"] = wall  # searches share one job graph: this is the job's time
     folder = out / spec.label
-    if job.save_piles:
+    if spec.save_piles:
         write_heightfields(folder / "piles.zarr",
                            {"predicted": result.states,
                             "executed": [hf] + [e.after for e in executed]},
