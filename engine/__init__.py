@@ -1,1 +1,19 @@
-"""engine"""
+"""The planning engine: look-ahead search, evaluators, job graph, cache and CLI."""
+
+from engine.evaluators import BatchedEvaluator, SerialEvaluator, run
+from engine.job import Job, load_job, parse_job
+from engine.scenario import PileSource, Scenario
+from engine.search import STRATEGIES, Settings, decide, plan
+
+__all__ = [
+    "STRATEGIES", "BatchedEvaluator", "Job", "PileSource", "Scenario", "SerialEvaluator",
+    "Settings", "decide", "load_job", "parse_job", "plan", "run", "run_job",
+]
+
+
+def __getattr__(name):
+    if name == "run_job":  # imports the coordinator and, through it, Ray on use
+        from engine.runner import run_job
+
+        return run_job
+    raise AttributeError(f"module 'engine' has no attribute {name!r}")
