@@ -26,3 +26,14 @@ def print_table2(records: list[dict]) -> None:
         for r in table2_rows(rec):
             print(f"{r[0]:<18} {r[1]:9} {r[2]:7.1f} {r[3]:7.0f} {r[4]:6.2f} {r[5]:7.0f} "
                   f"{r[6]:7.2f} {r[7]:7.0f} {r[8]:7.2f} {r[9]:8.2f}")
+
+
+def print_job_summary(records: dict, out) -> None:
+    """Table 2 of every search, then the job's prediction counts and wall-clock."""
+    recs = list(records.values())
+    print_table2(recs)
+    req = sum(r["predictions"]["requested"] for r in recs)
+    comp = sum(r["predictions"]["computed"] for r in recs)
+    wall = recs[0]["wall_clock_s_job"]
+    print(f"{len(recs)} searches; predictions requested {req}, computed {comp}; "
+          f"job wall-clock {wall:.1f} s; results in {out}")

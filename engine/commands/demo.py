@@ -34,7 +34,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from engine.job import parse_job
     from engine.runner import run_job
-    from engine.tables import print_table2
+    from engine.tables import print_job_summary
 
     spec = dict(REFERENCE_JOB, model=args.model, horizon=args.cycles)
     spec["sweep"] = [dict(REFERENCE_JOB["sweep"][0], piles=[args.seed],
@@ -44,10 +44,5 @@ def run(args) -> int:
     print(f"reference scenario, pile {args.seed}, N = {args.cycles} "
           f"(paper Table 2: greedy 64.4 t; 197 s / 6.2 MJ loading, 421 s / 9.3 MJ V-turns, "
           f"694 s / 15.5 MJ total)")
-    print_table2(list(records.values()))
-    req = sum(r["predictions"]["requested"] for r in records.values())
-    comp = sum(r["predictions"]["computed"] for r in records.values())
-    wall = next(iter(records.values()))["wall_clock_s_job"]
-    print(f"predictions requested {req}, computed {comp}; job wall-clock {wall:.1f} s; "
-          f"results, piles and plots in {args.out}")
+    print_job_summary(records, args.out)
     return 0

@@ -22,7 +22,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from engine.job import load_job
     from engine.runner import run_job
-    from engine.tables import print_table2
+    from engine.tables import print_job_summary
     from models.errors import InputError
 
     if args.workers is not None and args.workers < 0:
@@ -30,10 +30,5 @@ def run(args) -> int:
     job = load_job(args.job)  # validated before anything starts
     records = run_job(job, args.out, workers=args.workers, address=args.address,
                       cache_path=args.cache, progress=not args.quiet)
-    print_table2(list(records.values()))
-    req = sum(r["predictions"]["requested"] for r in records.values())
-    comp = sum(r["predictions"]["computed"] for r in records.values())
-    wall = next(iter(records.values()))["wall_clock_s_job"]
-    print(f"{len(records)} searches; predictions requested {req}, computed {comp}; "
-          f"job wall-clock {wall:.1f} s; results in {args.out}")
+    print_job_summary(records, args.out)
     return 0

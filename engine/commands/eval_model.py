@@ -1,0 +1,160 @@
+"""``wlplan eval-model``: the neural world model's accuracy on fresh simulator loadings.
+
+Fresh means piles never used in training: pile seeds ``1_000_000 + 1000·S + k``
+for ``--seed S`` (training uses seeds from 100 up, the evaluation piles are
+0–9). Three checks, as in docs/world-model.md: ψ and Φ accuracy on random
+loadings; the optimal action of Eq. (10), executed in the simulator, against the
+initial guess; and an open-loop Φ rollout beside the simulator.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+EVAL_PILE_BASE = 1_000_000
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval-model", help="accuracy of the world model on fresh loadings")
+    p.add_argument("--samples", type=int, default=200, help="fresh random loadings")
+    p.add_argument("--seed", type=int, default=0, help="seeds the fresh piles and actions")
+    p.add_argument("--per-pile", type=int, default=10, help="chained loadings per fresh pile")
+    p.add_argument("--rollout", type=int, default=15, metavar="STEPS",
+                   help="open-loop Φ rollout length from a fresh pile (0: none)")
+    p.add_argument("--weights", type=Path, default=None, help="weights folder (default: shipped)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from models.errors import InputError
+    from models.neural import NeuralWorldModel
+
+    if args.samples < 1 or args.per_pile < 1 or args.rollout < 0 or args.seed < 0:
+        raise InputError("--samples and --per-pile must be >= 1, --rollout and --seed >= 0")
+    model = NeuralWorldModel.load(args.weights)
+    samples, states = _fresh(args.samples, args.seed, args.per_pile)
+    out = {"weights": model.identity, "seed": args.seed, "samples": args.samples,
+           "accuracy": _accuracy(model, samples), "optimal_action": _action_check(model, states)}
+    if args.rollout:
+        out["rollout"] = rollout(model, EVAL_PILE_BASE + 1000 * args.seed + 999,
+                                 steps=args.rollout, rng_seed=args.seed)
+    if args.json:
+        print(json.dumps(out))
+    else:
+        _print(out)
+    return 0
+
+
+def _fresh(n: int, seed: int, per_pile: int):
+    """Sample arrays (dataset FIELDS) and the (pile, pose) states of n fresh loadings."""
+    import numpy as np
+
+    from models.dataset import FIELDS, random_loadings
+    from models.window import PHI_WINDOW, PSI_WINDOW, cutout
+
+    d = {k: [] for k in FIELDS}
+    states = []
+    for e in range(-(-n // per_pile)):
+        k = min(per_pile, n - e * per_pile)
+        pile = EVAL_PILE_BASE + 1000 * seed + e
+        for step, (hf, pose, a, r) in enumerate(random_loadings(pile, rng_seed=seed, n=k)):
+            for name, v in (("h_phi", cutout(hf, pose, PHI_WINDOW)),
+                            ("h_phi_after", cutout(r.heightfield, pose, PHI_WINDOW)),
+                            ("h_psi", cutout(hf, pose, PSI_WINDOW)), ("a_load", a),
+                            ("mtw", (r.mass, r.time, r.work)), ("pose", pose),
+                            ("pile", pile), ("step", step)):
+                d[name].append(v)
+            states.append((hf, pose))
+    return {k: np.asarray(v, dtype=FIELDS[k][1]) for k, v in d.items()}, states
+
+
+def _accuracy(model, samples) -> dict:
+    from models.training import accuracy
+
+    return accuracy(model.phi, model.psi, samples)
+
+
+def _action_check(model, states) -> dict:
+    """Executed wᵀP_load of the optimised action vs the initial guess, same (pile, pose)."""
+    import numpy as np
+
+    from models.scenario import load_cost
+    from models.simulator import A_LOAD_INITIAL, simulate
+
+    piles, poses = [s[0] for s in states], np.array([s[1] for s in states])
+    plan = model.plan_loads(piles, poses)
+    opt, init, pred_err = [], [], []
+    for hf, pose, a, m in zip(piles, poses, plan.a_load, plan.mass, strict=True):
+        r_opt, r_init = simulate(hf, pose, a), simulate(hf, pose, A_LOAD_INITIAL)
+        opt.append(float(load_cost(r_opt.mass, r_opt.time, r_opt.work)))
+        init.append(float(load_cost(r_init.mass, r_init.time, r_init.work)))
+        pred_err.append(abs(m - r_opt.mass) / max(r_opt.mass, 1.0))
+    opt, init = np.array(opt), np.array(init)
+    return {"n": len(opt), "beats_initial": float(np.mean(opt < init)),
+            "not_worse": float(np.mean(opt <= init + 1e-9)),
+            "mean_cost_optimal": float(opt.mean()), "mean_cost_initial": float(init.mean()),
+            "predicted_cost_optimal": float(plan.cost().mean()),
+            "mass_rel_error_at_optimum": float(np.mean(pred_err))}
+
+
+def rollout(model, pile_seed: int, *, steps: int, rng_seed: int) -> dict:
+    """Open-loop Φ from a fresh pile beside the simulator, same poses and actions per step.
+
+    Poses are drawn from ``listup`` of the simulator's pile (where a planner that
+    re-observes would dig), actions uniform on [0,1]^4. Per step: mean |ΔH| between
+    the two piles over the cells either has changed (cm), the soil each has removed
+    in total (m³), and the model pile's steepest slope above tan(repose).
+    """
+    import math
+
+    import numpy as np
+
+    from models.listup import listup
+    from models.machine import REPOSE_ANGLE_DEG
+    from models.pile import reference_pile
+    from models.repose import max_slope
+    from models.simulator import simulate
+
+    rng = np.random.default_rng([rng_seed, pile_seed])
+    h0 = reference_pile(pile_seed)
+    sim = mod = h0
+    tan = math.tan(math.radians(REPOSE_ANGLE_DEG))
+    rows = []
+    for _ in range(steps):
+        poses = listup(sim)
+        pose = poses[rng.integers(len(poses))]
+        a = rng.uniform(0.0, 1.0, 4)
+        sim = simulate(sim, pose, a).heightfield
+        mod = model.expand([mod], pose[None], a[None])[0]
+        changed = (np.abs(sim.z - h0.z) > 0.01) | (np.abs(mod.z - h0.z) > 0.01)
+        rows.append({
+            "mae_cm": float(np.abs(sim.z - mod.z)[changed].mean() * 100) if changed.any() else 0.0,
+            "removed_sim_m3": h0.volume() - sim.volume(),
+            "removed_model_m3": h0.volume() - mod.volume(),
+            "slope_excess": float(max_slope(mod.z, cell=mod.cell).max() - tan),
+        })
+    return {"pile_seed": pile_seed, "steps": rows,
+            "max_slope_excess": max(r["slope_excess"] for r in rows)}
+
+
+def _print(out: dict) -> None:
+    acc, act = out["accuracy"], out["optimal_action"]
+    e = acc["psi_rel_error"]
+    print(f"world model {out['weights']} on {acc['n']} fresh loadings (seed {out['seed']})")
+    print(f"psi relative error   M {e['M']:.2%}   T {e['T']:.2%}   W {e['W']:.2%}")
+    print(f"phi relative error   window volume {acc['phi_rel_error_window_volume']:.2%}   "
+          f"removed volume {acc['phi_rel_error_removed_volume']:.2%}")
+    print(f"phi height change    cell MAE {acc['phi_cell_mae_m'] * 100:.2f} cm "
+          f"({acc['phi_cell_mae_changed_m'] * 100:.2f} cm on changed cells; "
+          f"mean |change| {acc['phi_cell_mean_abs_change_m'] * 100:.2f} cm)")
+    print(f"optimal action       beats [1, 0, 0.5, 0.5] in the simulator on "
+          f"{act['beats_initial']:.0%} of {act['n']} poses "
+          f"(w'P {act['mean_cost_optimal']:.3f} vs {act['mean_cost_initial']:.3f})")
+    if "rollout" in out:
+        ro = out["rollout"]
+        print(f"rollout (pile {ro['pile_seed']}): step  MAE cm  removed sim/model m3  slope excess")
+        for i, r in enumerate(ro["steps"], 1):
+            print(f"  {i:4d}  {r['mae_cm']:6.2f}  {r['removed_sim_m3']:7.2f} / "
+                  f"{r['removed_model_m3']:7.2f}  {r['slope_excess']:+.3f}")
