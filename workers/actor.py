@@ -36,10 +36,10 @@ def _pin(index: int) -> int | None:
 class EvaluationWorker:
     """Holds a world model and a V-turn table; answers evaluate/expand batches."""
 
-    def __init__(self, model, vturn, index: int):
+    def __init__(self, model, vturn, index: int, pin: bool = True):
         # model and vturn arrive through the object store (Ray resolves the references):
         # every worker gets its own copy, on whatever node it runs, with no shared paths.
-        self.core = _pin(index)
+        self.core = _pin(index) if pin else None
         import cv2
         import torch
 

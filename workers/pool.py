@@ -11,15 +11,19 @@ from models.errors import InputError
 def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
     """Start the embedded local Ray (loopback only) or join the cluster at ``address``."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-    if address is None:
-        # Must precede `import ray`: Ray then binds 127.0.0.1 only.
+    host = address.rpartition(":")[0].strip("[]") if address else ""
+    if address is None or host in ("localhost", "::1") or host.startswith("127."):
+        # Must precede `import ray`: Ray then binds (and, for a loopback cluster, dials)
+        # 127.0.0.1 only, instead of rewriting it to the host's network address.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     import ray
 
     if ray.is_initialized():
         return
     if address is None:
-        ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
+        # address="local" always starts a fresh Ray, even where RAY_ADDRESS is set or a
+        # cluster is registered on this machine (it would reject num_cpus otherwise).
+        ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False,
                  log_to_driver=False, logging_level="ERROR")
         return
     _check_reachable(address)
@@ -56,7 +60,9 @@ class WorkerPool:
 
         n = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         self._model_ref, self._vturn_ref = ray.put(model), ray.put(vturn)
-        self.actors = [EvaluationWorker.remote(self._model_ref, self._vturn_ref, i)
+        # Core pinning by pool index is only right when all actors share this machine.
+        pin = address is None
+        self.actors = [EvaluationWorker.remote(self._model_ref, self._vturn_ref, i, pin)
                        for i in range(n)]
         self._refs: OrderedDict[str, object] = OrderedDict()  # state hash -> ObjectRef
         self._max_refs = 4096

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
@@ -28,7 +29,10 @@ def run(args) -> int:
     if args.workers is not None and args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
     job = load_job(args.job)  # validated before anything starts
-    records = run_job(job, args.out, workers=args.workers, address=args.address,
+    address = args.address
+    if address is None and os.environ.get("RAY_ADDRESS"):
+        address = "auto"  # inside `ray job submit` / a RayJob: use that cluster
+    records = run_job(job, args.out, workers=args.workers, address=address,
                       cache_path=args.cache, progress=not args.quiet)
     print_job_summary(records, args.out)
     return 0
