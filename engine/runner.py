@@ -22,9 +22,14 @@ def load_model(name: str):
     if name == "oracle":
         return OracleWorldModel()
     try:
+        import torch
+
         from models.neural import NeuralWorldModel
     except ImportError:
         raise InputError("the neural world model is not installed; use model = 'oracle'") from None
+    # Small batched nets run fastest on one thread (measured 0.33 vs 2.4+ ms per candidate on
+    # this 2-core box); parallelism comes from one worker process per core instead.
+    torch.set_num_threads(1)
     return NeuralWorldModel.load()
 
 
