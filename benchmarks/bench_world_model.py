@@ -1,0 +1,92 @@
+"""World-model speed on one core: ψ + optimal action per candidate, and Φ per expansion.
+
+    python benchmarks/bench_world_model.py [--repeats R] [--weights DIR] [--tiny]
+
+Candidates are distinct (pile, pose) pairs — listup poses of four reference
+piles, each jittered so no two share a window — so the per-pose work (cutout,
+encoder, descent) is all counted. The paper's figures: ~45 ms per candidate for
+ψ + optimal action, 2.5 ms per Φ expansion; the issue's goal is ≤ 0.5 ms per
+candidate batched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+
+import numpy as np
+
+
+def _candidates(n: int, piles, rng) -> tuple[list, np.ndarray]:
+    from models.listup import listup
+
+    cands = [(hf, p) for hf in piles for p in listup(hf)]
+    idx = np.arange(n) % len(cands)
+    poses = np.array([cands[i][1] for i in idx], dtype=np.float64)
+    poses[:, :2] += rng.uniform(-0.05, 0.05, (n, 2))
+    return [cands[i][0] for i in idx], poses
+
+
+def _time(fn, repeats: int) -> float:
+    """Median seconds of ``fn()`` over ``repeats`` runs after one warm-up."""
+    fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return statistics.median(ts)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--weights", default=None, help="weights folder (default: shipped)")
+    ap.add_argument("--tiny", action="store_true", help="smoke-test budget (one repeat, small)")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    from models.neural import NeuralWorldModel
+    from models.pile import reference_pile
+
+    torch.set_num_threads(1)  # one core, as the paper's per-candidate figures
+    repeats = 1 if args.tiny else args.repeats
+    sizes = (8,) if args.tiny else (64, 256)
+    model = NeuralWorldModel.load(args.weights)
+    rng = np.random.default_rng(0)
+    piles = [reference_pile(s) for s in range(1 if args.tiny else 4)]
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+          f"torch {torch.__version__}, 1 thread; model {model.identity}")
+    print("what                                    candidates   ms/candidate")
+    for n in sizes:
+        hs, poses = _candidates(n, piles, rng)
+        t = _time(lambda hs=hs, poses=poses: model.plan_loads(hs, poses), repeats)
+        print(f"psi + optimal action, batched           {n:10d}   {t / n * 1e3:12.3f}")
+    n1 = 4 if args.tiny else 32
+    hs, poses = _candidates(n1, piles, rng)
+
+    def one_at_a_time():
+        for h, p in zip(hs, poses, strict=True):
+            model.plan_loads([h], p[None])
+
+    t = _time(one_at_a_time, repeats)
+    print(f"psi + optimal action, one at a time     {n1:10d}   {t / n1 * 1e3:12.3f}")
+    a = rng.uniform(0, 1, (n1, 4))
+
+    def expand_one():
+        for h, p, a_ in zip(hs, poses, a, strict=True):
+            model.expand([h], p[None], a_[None])
+
+    t = _time(expand_one, repeats)
+    print(f"phi expansion (with replace + repose)   {n1:10d}   {t / n1 * 1e3:12.3f}")
+    t = _time(lambda: model.expand(hs, poses, a), repeats)
+    print(f"phi expansion, batched                  {n1:10d}   {t / n1 * 1e3:12.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

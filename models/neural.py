@@ -1,0 +1,129 @@
+"""The neural world model behind the :class:`~models.world_model.WorldModel` interface (§4.1).
+
+``expand`` is Φ of Eq. (5): ``cutout`` → φ → ``replace``, then a repose
+correction of the written-back area (the networks do not know that gravel
+cannot stand steeper than 32°, and open-loop rollouts would otherwise pile up
+small over-steep errors). ``predict_loads`` is ψ of Eq. (6), ``plan_loads``
+adds the optimal action of Eq. (10).
+
+Candidates of one search state share a pile object; windows and ψ codes are
+computed once per distinct (pile, pose) and scattered back.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from models.heightfield import Heightfield
+from models.optimal_action import ETA, optimal_action
+from models.repose import relax
+from models.scenario import NORMALISATION, WEIGHTS, Normalisation
+from models.training import CONFIG_FILE, PHI_FILE, PSI_FILE, load_networks
+from models.window import PHI_WINDOW, PSI_WINDOW, cutout
+from models.world_model import LoadPrediction, check_batch
+
+WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights
+REPOSE_MARGIN = 0.5  # m around the Φ window that the repose correction may change
+
+
+class NeuralWorldModel:
+    """φ and ψ as a batched world model; ``NeuralWorldModel.load()`` gives the shipped one."""
+
+    def __init__(self, phi, psi, *, identity: str, eta: float = ETA):
+        self.phi, self.psi = phi.eval(), psi.eval()
+        self.eta = eta
+        self._identity = identity
+
+    @classmethod
+    def load(cls, folder=None, *, eta: float = ETA) -> NeuralWorldModel:
+        """The model in ``folder`` (default: the shipped ``models/weights``)."""
+        folder = Path(WEIGHTS_DIR if folder is None else folder)
+        phi, psi, _ = load_networks(folder)
+        digest = hashlib.sha256()
+        for name in (CONFIG_FILE, PHI_FILE, PSI_FILE):
+            digest.update((folder / name).read_bytes())
+        digest.update(repr(("eta", eta, "repose_margin", REPOSE_MARGIN)).encode())
+        return cls(phi, psi, identity="neural-" + digest.hexdigest()[:16], eta=eta)
+
+    @property
+    def identity(self) -> str:
+        return self._identity
+
+    def plan_loads(self, piles, poses, *, weights=WEIGHTS,
+                   norm: Normalisation = NORMALISATION) -> LoadPrediction:
+        piles, poses, _ = check_batch(piles, poses)
+        keys, inverse = _distinct(piles, poses)
+        with torch.no_grad():
+            code = self.psi.encode(torch.from_numpy(_windows(piles, poses, keys, PSI_WINDOW)))
+        res = optimal_action(self.psi.head, code, weights=weights, norm=norm, eta=self.eta)
+        mtw = res.mtw[inverse]
+        return LoadPrediction(res.a_load[inverse], mtw[:, 0], mtw[:, 1], mtw[:, 2])
+
+    def predict_loads(self, piles, poses, a_load) -> LoadPrediction:
+        piles, poses, a_load = check_batch(piles, poses, a_load)
+        keys, inverse = _distinct(piles, poses)
+        h = torch.from_numpy(_windows(piles, poses, keys, PSI_WINDOW))
+        with torch.no_grad():
+            code = self.psi.encode(h)[inverse]
+            mtw = self.psi.head(code, torch.from_numpy(a_load).float()).double().numpy()
+        return LoadPrediction(a_load, mtw[:, 0], mtw[:, 1], mtw[:, 2])
+
+    def expand(self, piles, poses, a_load) -> list[Heightfield]:
+        piles, poses, a_load = check_batch(piles, poses, a_load)
+        h = np.stack([cutout(hf, p, PHI_WINDOW) for hf, p in zip(piles, poses, strict=True)])
+        with torch.no_grad():
+            new = self.phi(torch.from_numpy(h), torch.from_numpy(a_load).float())
+        new = new.clamp_min(0.0).numpy()
+        return [_write_back(hf, p, w) for hf, p, w in zip(piles, poses, new, strict=True)]
+
+
+def _distinct(piles, poses) -> tuple[list[int], np.ndarray]:
+    """First row of each distinct (pile object, pose) and, per row, its index among them."""
+    first: dict = {}
+    inverse = np.empty(len(poses), np.int64)
+    for i, (hf, p) in enumerate(zip(piles, poses, strict=True)):
+        inverse[i] = first.setdefault((id(hf), p.tobytes()), len(first))
+    keys = [0] * len(first)
+    for i in range(len(poses) - 1, -1, -1):
+        keys[inverse[i]] = i
+    return keys, inverse
+
+
+def _windows(piles, poses, rows, spec) -> np.ndarray:
+    """Windows [len(rows), n, n] m at the given batch rows."""
+    return np.stack([cutout(piles[i], poses[i], spec) for i in rows]).astype(np.float32)
+
+
+def _write_back(hf: Heightfield, pose, window: np.ndarray) -> Heightfield:
+    """``replace`` the predicted window, then relax its area to the angle of repose."""
+    from models.window import replace
+
+    out = replace(hf, pose, window, PHI_WINDOW)
+    if out is hf:
+        return hf
+    iy0, iy1, ix0, ix1 = _window_box(hf, pose)
+    z = np.array(out.z, dtype=np.float64)
+    z[iy0:iy1, ix0:ix1], _ = relax(z[iy0:iy1, ix0:ix1], cell=hf.cell)
+    return hf.with_z(np.maximum(z, 0.0).astype(np.float32))
+
+
+def _window_box(hf: Heightfield, pose) -> tuple[int, int, int, int]:
+    """Global index box (iy0, iy1, ix0, ix1) of the Φ window plus REPOSE_MARGIN."""
+    x, y, th = (float(v) for v in pose)
+    c, s = math.cos(th), math.sin(th)
+    s_ = PHI_WINDOW
+    us, vs = (-s_.back, s_.side - s_.back), (-s_.side / 2, s_.side / 2)
+    wx = [x + u * c - v * s for u in us for v in vs]
+    wy = [y + u * s + v * c for u in us for v in vs]
+    ny, nx = hf.shape
+    m = REPOSE_MARGIN
+    ix0 = max(int(math.floor((min(wx) - m - hf.origin[0]) / hf.cell)), 0)
+    ix1 = min(int(math.ceil((max(wx) + m - hf.origin[0]) / hf.cell)) + 1, nx)
+    iy0 = max(int(math.floor((min(wy) - m - hf.origin[1]) / hf.cell)), 0)
+    iy1 = min(int(math.ceil((max(wy) + m - hf.origin[1]) / hf.cell)) + 1, ny)
+    return iy0, iy1, ix0, ix1

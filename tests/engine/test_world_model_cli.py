@@ -1,0 +1,71 @@
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def wlplan(*args, cwd=None):
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    return subprocess.run(
+        [sys.executable, "-m", "engine.cli", *args], capture_output=True, text=True, env=env,
+        cwd=cwd or ROOT, timeout=300,
+    )
+
+
+def test_dataset_train_eval_model_round_trip(tmp_path):
+    data, weights = tmp_path / "d.zarr", tmp_path / "w"
+    r = wlplan("dataset", "--samples", "48", "--per-pile", "12", "--seed", "3", "--quiet",
+               "--out", str(data))
+    assert r.returncode == 0, r.stderr
+    assert "48 loadings on 4 piles" in r.stdout
+    r = wlplan("dataset", "--samples", "48", "--per-pile", "12", "--seed", "3", "--quiet",
+               "--out", str(data))
+    assert r.returncode == 0 and "0 piles computed now" in r.stdout  # resumed: nothing to do
+    r = wlplan("train", "--data", str(data), "--out", str(weights), "--epochs-psi", "1",
+               "--epochs-phi", "1", "--quiet")
+    assert r.returncode == 0, r.stderr
+    assert "psi relative error" in r.stdout
+    assert {p.name for p in weights.iterdir()} == {"phi.pt", "psi.pt", "world_model.json"}
+    r = wlplan("eval-model", "--samples", "6", "--seed", "2", "--rollout", "2", "--json",
+               "--weights", str(weights))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["accuracy"]["n"] == 6 and len(out["rollout"]["steps"]) == 2
+    assert 0.0 <= out["optimal_action"]["beats_initial"] <= 1.0
+
+
+def test_eval_model_prints_a_table():
+    r = wlplan("eval-model", "--samples", "4", "--rollout", "0")
+    assert r.returncode == 0, r.stderr
+    assert "psi relative error" in r.stdout and "optimal action" in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["dataset", "--samples", "10", "--out", "d.txt"], ".zarr"),
+        (["dataset", "--samples", "0", "--out", "d.zarr"], "at least 1"),
+        (["train", "--data", "missing.zarr", "--out", "w"], "not found"),
+        (["eval-model", "--samples", "0"], ">= 1"),
+        (["eval-model", "--samples", "2", "--weights", "nowhere"], "not found"),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(args, message, tmp_path):
+    r = wlplan(*args, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert message in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert "Traceback" not in r.stderr
+    assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_world_model_benchmark_runs(tmp_path):
+    r = subprocess.run(
+        [sys.executable, os.path.join(ROOT, "benchmarks", "bench_world_model.py"), "--tiny"],
+        capture_output=True, text=True, timeout=300, cwd=tmp_path,
+    )
+    assert r.returncode == 0, r.stderr
+    assert "ms/candidate" in r.stdout

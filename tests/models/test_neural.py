@@ -1,0 +1,138 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from models.dataset import DatasetSpec, generate, load, sample_episode
+from models.errors import InputError
+from models.listup import listup
+from models.neural import NeuralWorldModel
+from models.pile import reference_pile
+from models.repose import max_slope
+from models.training import TrainConfig, accuracy, split_by_pile, train
+from models.world_model import WorldModel
+
+TAN_REPOSE = math.tan(math.radians(32.0))
+
+
+@pytest.fixture(scope="module")
+def model():
+    return NeuralWorldModel.load()
+
+
+@pytest.fixture(scope="module")
+def pile():
+    return reference_pile(3)
+
+
+def test_shipped_model_is_a_world_model(model):
+    assert isinstance(model, WorldModel)
+    assert model.identity == NeuralWorldModel.load().identity
+    assert model.identity.startswith("neural-")
+
+
+def test_plan_loads_batched_equals_one_at_a_time(model, pile):
+    poses = listup(pile)[:5]
+    batch = model.plan_loads([pile] * len(poses), poses)
+    assert ((batch.a_load >= 0) & (batch.a_load <= 1)).all()
+    for i, p in enumerate(poses):
+        one = model.plan_loads([pile], p[None])
+        assert np.allclose(one.a_load[0], batch.a_load[i], atol=1e-5)
+        assert one.mass[0] == pytest.approx(batch.mass[i], rel=1e-5)
+    again = model.predict_loads([pile] * len(poses), poses, batch.a_load)
+    assert np.allclose(again.mass, batch.mass, rtol=1e-4)
+
+
+def test_expand_stays_at_repose_and_changes_only_near_the_dig(model, pile):
+    pose = listup(pile)[2]
+    (new,) = model.expand([pile], pose[None], np.array([[0.5, 0.5, 0.5, 0.5]]))
+    assert max_slope(new.z, cell=new.cell).max() <= TAN_REPOSE + 0.1
+    x, y = new.cell_centres()
+    far = np.hypot(x[None, :] - pose[0], y[:, None] - pose[1]) > 7.0
+    assert np.array_equal(new.z[far], pile.z[far])
+    assert 0.5 < pile.volume() - new.volume() < 4.5  # about one bucket (≤ 3 m³ heaped)
+
+
+@pytest.mark.parametrize("call", ["plan", "predict", "expand"])
+def test_bad_input_is_an_input_error(model, pile, call):
+    poses = listup(pile)[:2]
+    with pytest.raises(InputError):
+        if call == "plan":
+            model.plan_loads([pile], poses)
+        elif call == "predict":
+            model.predict_loads([pile] * 2, poses, np.full((2, 4), 1.5))
+        else:
+            model.expand([pile] * 2, poses[:, :2], np.zeros((2, 4)))
+
+
+def test_missing_weights_are_an_input_error(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        NeuralWorldModel.load(tmp_path)
+
+
+def test_shipped_weights_pass_an_accuracy_floor(model):
+    # 40 fresh loadings on piles no training run uses; floors looser than the card.
+    parts = [sample_episode(2_000_000 + k, rng_seed=7, n=10) for k in range(4)]
+    d = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    acc = accuracy(model.phi, model.psi, d)
+    assert max(acc["psi_rel_error"].values()) <= 0.10
+    assert acc["phi_rel_error_window_volume"] <= 0.05
+    assert acc["phi_rel_error_removed_volume"] <= 0.15
+
+
+def test_split_is_by_pile():
+    piles = np.repeat(np.arange(20), 5)
+    m = split_by_pile(piles, seed=0, val=0.2, test=0.2)
+    sets = [set(piles[m[k]]) for k in ("train", "val", "test")]
+    assert not (sets[0] & sets[1] or sets[0] & sets[2] or sets[1] & sets[2])
+    assert sum(len(s) for s in sets) == 20
+    with pytest.raises(InputError):
+        split_by_pile(np.zeros(10), seed=0, val=0.1, test=0.1)
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    path = tmp_path_factory.mktemp("data") / "tiny.zarr"
+    generate(path, DatasetSpec(samples=120, seed=1, per_pile=20), workers=2, progress=False)
+    return path
+
+
+def test_training_lowers_validation_loss(tiny_data, tmp_path):
+    torch.manual_seed(0)
+    cfg = TrainConfig(data=str(tiny_data), out=str(tmp_path / "w"), seed=0, epochs_psi=3,
+                      epochs_phi=2, batch=32, val_fraction=0.2, test_fraction=0.2)
+    report = train(cfg, log=lambda s: None)
+    for net in ("psi", "phi"):
+        hist = report["fit"][net]["val_loss"]
+        assert min(hist[1:]) < hist[0]
+    trained = NeuralWorldModel.load(tmp_path / "w")
+    assert trained.identity != NeuralWorldModel.load().identity
+
+
+def test_dataset_resumes_after_an_interruption(tiny_data, tmp_path):
+    import zarr
+
+    path = tmp_path / "resume.zarr"
+    spec = DatasetSpec(samples=30, seed=1, per_pile=10)
+    assert generate(path, spec, workers=1, progress=False) == 3
+    full = load(path)
+    g = zarr.open_group(str(path), mode="a")
+    g["done"][1] = False  # as if killed while writing pile 1
+    g["h_phi"][10:20] = 0.0
+    with pytest.raises(InputError, match="incomplete"):
+        load(path)
+    assert generate(path, spec, workers=1, progress=False) == 1
+    again = load(path)
+    assert all(np.array_equal(full[k], again[k]) for k in full)
+    with pytest.raises(InputError, match="different dataset"):
+        generate(path, DatasetSpec(samples=40, seed=1, per_pile=10), workers=1, progress=False)
+
+
+def test_dataset_holds_chained_loadings(tiny_data):
+    d = load(tiny_data)
+    assert len(d["a_load"]) == 120 and len(np.unique(d["pile"])) == 6
+    assert d["step"].max() == 19 and (d["pile"] >= 100).all()
+    assert ((d["a_load"] >= 0) & (d["a_load"] <= 1)).all()
+    removed = (d["h_phi"] - d["h_phi_after"]).sum((1, 2)) * 0.01
+    assert np.corrcoef(removed, d["mtw"][:, 0])[0, 1] > 0.8  # the window holds the dig

@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+import torch
+
+from models.networks import Psi
+from models.optimal_action import MAX_ITER, load_cost_torch, optimal_action
+from models.scenario import load_cost
+
+
+@pytest.fixture(scope="module")
+def psi():
+    torch.manual_seed(3)
+    return Psi().eval()
+
+
+def test_cost_matches_the_numpy_cost():
+    mtw = torch.tensor([[4000.0, 10.0, 4e5], [10.0, 5.0, 1e5]], dtype=torch.float64)
+    want = load_cost(mtw[:, 0].numpy(), mtw[:, 1].numpy(), mtw[:, 2].numpy())
+    assert np.allclose(load_cost_torch(mtw).numpy(), want)
+
+
+def _code_target_head(code, a):
+    """A fake head with each row's optimum at its code: rows converge at different speeds."""
+    d = ((a - code) ** 2).sum(1)
+    return torch.stack([torch.full_like(d, 4000.0), 10 + d * 46.27, torch.full_like(d, 4e5)], 1)
+
+
+@pytest.mark.parametrize("which", ["psi", "fake"])
+def test_batched_equals_row_by_row(psi, which):
+    torch.manual_seed(1)
+    if which == "psi":
+        head = psi.head
+        with torch.no_grad():
+            code = psi.encode(torch.rand(12, 36, 36) * 1.5)
+    else:
+        head, code = _code_target_head, torch.rand(12, 4) * 1.4 - 0.2
+    batch = optimal_action(head, code)
+    if which == "fake":
+        assert len(set(batch.iterations.tolist())) > 1  # rows stop on their own criterion
+    for i in range(len(code)):
+        one = optimal_action(head, code[i:i + 1])
+        assert np.allclose(one.a_load, batch.a_load[i], atol=1e-5)
+        assert one.iterations[0] == batch.iterations[i]
+
+
+def _quadratic(target):
+    """A fake head whose cost is minimal at ``target`` (projected onto the box)."""
+    t = torch.tensor(target, dtype=torch.float32)
+
+    def head(code, a):
+        d = ((a - t) ** 2).sum(1)
+        return torch.stack([torch.full_like(d, 1e6), d * 46.27, torch.zeros_like(d)], 1)
+
+    return head
+
+
+def test_descends_to_the_box_projected_minimum():
+    code = torch.zeros(2, 1)
+    res = optimal_action(_quadratic([0.3, 1.4, 0.5, -0.2]), code, eta=0.4)
+    assert np.allclose(res.a_load, [[0.3, 1.0, 0.5, 0.0]] * 2, atol=1e-2)
+    assert ((res.a_load >= 0) & (res.a_load <= 1)).all()
+    assert (res.iterations <= MAX_ITER).all()
+
+
+def test_start_is_kept_when_it_is_optimal():
+    res = optimal_action(_quadratic([1.0, 0.0, 0.5, 0.5]), torch.zeros(1, 1))
+    assert np.allclose(res.a_load, [[1.0, 0.0, 0.5, 0.5]])
+    assert res.iterations[0] == 4  # patience 3 after the first evaluation
+
+
+def test_never_worse_than_the_start(psi):
+    with torch.no_grad():
+        code = psi.encode(torch.rand(16, 36, 36))
+        start = load_cost_torch(psi.head(code, torch.tensor([[1.0, 0.0, 0.5, 0.5]] * 16)))
+    res = optimal_action(psi.head, code)
+    assert (res.cost <= start.numpy() + 1e-6).all()
