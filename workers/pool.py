@@ -11,6 +11,9 @@ from models.errors import InputError
 def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
     """Start the embedded local Ray (loopback only) or join the cluster at ``address``."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    # Ray's C++ core logs a warning per actor whose constructor arguments live in the object
+    # store; the pool holds those references for the actors' lifetime, so it is noise here.
+    os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "fatal")
     host = address.rpartition(":")[0].strip("[]") if address else ""
     if address is None or host in ("localhost", "::1") or host.startswith("127."):
         # Must precede `import ray`: Ray then binds (and, for a loopback cluster, dials)
