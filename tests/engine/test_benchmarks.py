@@ -1,0 +1,31 @@
+"""Every benchmark script runs once with a tiny budget, as users run it (a subprocess)."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def bench(name, *args):
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    return subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *args],
+                          capture_output=True, text=True, timeout=600, env=env)
+
+
+def test_search_benchmark():
+    r = bench("bench_search.py", "--model", "oracle", "--depths", "1", "2")
+    assert r.returncode == 0, r.stderr
+    rows = [line.split() for line in r.stdout.splitlines() if line.strip()[:1].isdigit()]
+    assert [row[0] for row in rows] == ["1", "2"]
+    assert all(row[-1] == "True" for row in rows)  # serial and batched chose alike
+
+
+@pytest.mark.slow
+def test_engine_benchmark():
+    r = bench("bench_engine.py", "--quick", "--model", "oracle")
+    assert r.returncode == 0, r.stderr
+    assert "serial evaluator" in r.stdout and "peak memory" in r.stdout
