@@ -5,10 +5,12 @@ Measures, in one run on this machine:
 2. the table build time with --workers processes (full default grid);
 3. the look-up cost per pose in a batch;
 4. table vs direct model on random off-grid poses inside the table's region
-   (median and max relative error of t1, w1, t2, w2).
+   (median and max relative error of t1, w1, t2, w2, and the share of poses
+   with any of the four over 3 %, also for x >= 0 m, away from the receiver).
 
-    python benchmarks/bench_vturn.py              # full: ~5 min on 2 cores
+    python benchmarks/bench_vturn.py              # full: ~1-3 min on 2 cores
     python benchmarks/bench_vturn.py --quick      # tiny grid, a few poses: seconds
+    python benchmarks/bench_vturn.py --no-build --poses 1000 --seed 5
 """
 
 from __future__ import annotations
@@ -71,8 +73,8 @@ def bench_lookup(table: VTurnTable, batch: int, repeats: int) -> float:
     return (time.perf_counter() - t0) / (repeats * batch)
 
 
-def bench_accuracy(table: VTurnTable, n: int, workers: int) -> dict[str, np.ndarray]:
-    poses, masses = random_queries(table.grid, n, seed=3)
+def bench_accuracy(table: VTurnTable, n: int, workers: int, seed: int = 3) -> dict:
+    poses, masses = random_queries(table.grid, n, seed=seed)
     with ProcessPoolExecutor(max_workers=workers) as ex:
         direct = np.array(list(ex.map(_direct, list(zip(poses, masses, strict=True)),
                                       chunksize=2)))
@@ -86,6 +88,7 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="tiny grid and few poses (a smoke test)")
     ap.add_argument("--workers", type=int, default=2, help="processes for build and accuracy")
     ap.add_argument("--poses", type=int, default=200, help="random poses for the accuracy check")
+    ap.add_argument("--seed", type=int, default=3, help="seed of the accuracy check's poses")
     ap.add_argument("--no-build", action="store_true", help="skip the full-grid build timing")
     args = ap.parse_args(argv)
 
@@ -113,16 +116,21 @@ def main(argv=None) -> int:
         us = bench_lookup(table, batch, repeats=20) * 1e6
         print(f"lookup, batch {batch:5d}: {us:.3f} us/pose (goal <= 10 us)")
 
-    acc = bench_accuracy(table, n_poses, args.workers)
+    acc = bench_accuracy(table, n_poses, args.workers, args.seed)
     rel = acc["rel"] * 100
-    print(f"table vs direct on {n_poses} random off-grid poses (relative error, %):")
+    print(f"table vs direct on {n_poses} random off-grid poses, seed {args.seed} "
+          f"(relative error, %):")
     for k, name in enumerate(("t1", "w1", "t2", "w2")):
         print(f"  {name}: median {np.median(rel[:, k]):.3f}  p95 {np.percentile(rel[:, k], 95):.3f}"
               f"  max {rel[:, k].max():.3f}  (> 3 %: {(rel[:, k] > 3).sum()})")
-    worst = np.unravel_index(np.argmax(rel), rel.shape)
-    p = acc["poses"][worst[0]]
-    print(f"  worst: {('t1', 'w1', 't2', 'w2')[worst[1]]} at x={p[0]:.2f} m, y={p[1]:.2f} m, "
-          f"theta={math.degrees(p[2]):.1f} deg, mass={acc['masses'][worst[0]]:.0f} kg")
+    miss, far = (rel > 3).any(axis=1), acc["poses"][:, 0] >= 0.0
+    print(f"  poses with any of the four > 3 %: {miss.sum()} / {len(miss)}; "
+          f"with x >= 0 m: {miss[far].sum()} / {far.sum()}")
+    for i in np.argsort(-rel.max(axis=1))[:min(3, miss.sum())]:
+        p, k = acc["poses"][i], int(np.argmax(rel[i]))
+        print(f"  miss: {('t1', 'w1', 't2', 'w2')[k]} {rel[i, k]:.1f} % at x={p[0]:.2f} m, "
+              f"y={p[1]:.2f} m, theta={math.degrees(p[2]):.1f} deg, "
+              f"mass={acc['masses'][i]:.0f} kg")
     return 0
 
 

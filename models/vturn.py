@@ -25,7 +25,9 @@ where ``h(θ) = (cos θ, sin θ)`` is the machine heading. The machine heading a
 the switch-back is shared by both legs (the direction condition of the paper);
 the path itself has a cusp there because the machine changes gear. The
 switch-back pose minimises Eq. (curve energy and distance) with Powell's
-method, inside a square box placed behind the start pose.
+method, inside a square box placed behind the start pose: once per sector of
+switch-back headings (the *branches*: different V shapes), and the branch with
+the lowest objective is the V-turn.
 
 Time and work come from integrating ``M_tot dv/dt = f − μ_r M_tot g``
 (paper Eq. acc_model, with ``C_r = μ_r M_tot g``) along each leg from rest to
@@ -42,7 +44,6 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.interpolate import BSpline
-from scipy.optimize import minimize
 
 from models import machine
 from models.errors import InputError
@@ -50,7 +51,7 @@ from models.scenario import RECEIVER_POSE
 
 # Bumped whenever the model's maths changes in a way no parameter captures, so
 # a table built by older code is recognised as stale (see models.vturn_table).
-MODEL_VERSION = "vturn-1"
+MODEL_VERSION = "vturn-2"  # 2: per-sector branches, smooth box map
 
 # Constant deceleration of the braking phase into every stop (paper: "a constant
 # brake force"; it gives no value). 1.5 m/s² ≈ 0.15 g is a firm but routine
@@ -83,11 +84,11 @@ class VTurnParams:
     n_objective: int = 64  # midpoint samples per piece for the objective sums
     n_length: int = 512  # midpoint samples per piece for the final arc length
     # --- optimiser (SciPy Powell) ---
-    xtol: float = 1e-4  # Powell line-search tolerance on (m, m, rad)
+    xtol: float = 1e-4  # Powell tolerance on the search coordinates (sin-mapped, ~rad)
     ftol: float = 1e-9  # Powell relative tolerance on the objective
-    maxfev: int = 4000  # evaluations per start
-    scan: tuple[int, int, int] = (5, 5, 12)  # coarse scan points along box a, box b, heading
-    starts: int = 2  # Powell runs, from the best scan points
+    maxfev: int = 4000  # evaluations per Powell run (checked once per iteration)
+    sectors: int = 12  # switch-back heading sectors (branches), 30° each
+    scan: tuple[int, int] = (5, 5)  # start scan per sector: points along box a, box b
     dump_heading_offset: float = math.pi  # rad, machine heading at dump = receiver θ + this
     # --- dynamics ---
     dt: float = 0.01  # s, integration step (paper: 10 ms)
@@ -114,15 +115,15 @@ class VTurnParams:
         positive = (
             "mag_dump mag_dig mag_v1 mag_v2 box_offset box_side dt v_cruise v_approach "
             "throttle_rate throttle_tau mass_vehicle wheel_power traction_max g brake_decel "
-            "xtol ftol n_objective n_length maxfev starts"
+            "xtol ftol n_objective n_length maxfev sectors"
         ).split()
         bad = [n for n in positive if not getattr(self, n) > 0]
         if bad:
             raise InputError(f"V-turn parameters must be positive: {', '.join(bad)}")
         if self.rolling_coeff < 0 or self.approach_len < 0 or min(self.gamma) < 0:
             raise InputError("rolling_coeff, approach_len and gamma must be >= 0")
-        if len(self.scan) != 3 or min(self.scan) < 1:
-            raise InputError(f"scan needs three counts >= 1, got {self.scan}")
+        if len(self.scan) != 2 or min(self.scan) < 1:
+            raise InputError(f"scan needs two counts >= 1, got {self.scan}")
 
     def as_dict(self) -> dict:
         """All fields as JSON-ready values (tuples become lists)."""
@@ -142,7 +143,8 @@ class VTurnPath:
     ctrl: np.ndarray  # [2, 6, 2] m, control points of the reverse and forward pieces
     lengths: np.ndarray  # [2] m, arc length of the reverse and forward legs
     box: np.ndarray  # [4, 2] m, corners of the switch-back box (closed polygon order)
-    objective: float  # value of Eq. (curve energy and distance) at the switch-back
+    objective: float  # Eq. (curve energy and distance) at the switch-back (+ cone penalty)
+    sector: int = 0  # switch-back heading sector (branch) this path is the optimum of
 
     def points(self, n: int = 200) -> np.ndarray:
         """[2, n, 2] m: points along the reverse and forward pieces, s = 0..1."""
@@ -320,85 +322,73 @@ def switchback_box(start, p: VTurnParams = DEFAULT_PARAMS) -> np.ndarray:
     return np.array([o + ai * e_rev + bi * e_lat for ai, bi in corners])
 
 
-def _to_world(z: np.ndarray, frame) -> tuple[np.ndarray, np.ndarray]:
-    """World positions [K, 2] and headings [K] from box coordinates z [K, 3] = (a, b, φ)."""
-    o, e_rev, e_lat = frame
-    return o + z[:, :1] * e_rev + z[:, 1:2] * e_lat, z[:, 2]
+_PENALTY = 1e4  # weight of the heading-cone penalty (the objective is O(10..100))
 
 
-def _optimise_switch(start, end, mags, p: VTurnParams) -> tuple[np.ndarray, float]:
-    """Switch-back pose [3] and objective: a coarse scan, then Powell from its best points.
+def _search_arrays(start, end, mags, p: VTurnParams) -> tuple[np.ndarray, np.ndarray, float]:
+    """(coef [2n, 5, 6], prm [18], base rad): the compiled objective's inputs (_objective)."""
+    e = _Energy.build(start, end, mags, p)
+    o, e_rev, e_lat = _box_frame(start)
 
-    The objective has local minima (the switch-back heading can wind either
-    way), so a fixed grid over the box and all headings is evaluated in one
-    batch first and Powell polishes the ``p.starts`` best grid points; the
-    lowest result wins. Same endpoints, same answer.
+    def rows(x):  # [3, 2n, 2] -> [2n, 6]: d1x d1y d2x d2y d3x d3y per sample
+        return x.transpose(1, 0, 2).reshape(-1, 6)
+
+    ex, ey = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    coef = np.stack([rows(e.fixed + e.c_q * o), rows(e.c_q * e_rev), rows(e.c_q * e_lat),
+                     rows(e.c_h * ex), rows(e.c_h * ey)], axis=1)
+    half = p.box_side / 2
+    prm = np.array([*o, *e_rev, *e_lat, *start[:2], *end[:2], p.box_offset + half, half,
+                    0.0, 0.0, *p.gamma, _PENALTY])
+    return np.ascontiguousarray(coef), prm, math.atan2(e_rev[1], e_rev[0])
+
+
+def _optimise_sectors(start, end, mags, p: VTurnParams) -> np.ndarray:
+    """[sectors, 4]: (objective, x m, y m, heading rad) of the best switch-back per sector.
+
+    The objective has several local minima: V shapes that reverse far and drive
+    forward a short way, or the other way round, or wind the heading either way.
+    They tie at some dig poses, and the time jumps where the winner changes, so
+    each sector of switch-back headings (in the box frame) is searched on its
+    own: the table interpolates each branch separately (models.vturn_table).
+    The box and the sector are mapped onto the whole plane by sines (see
+    _objective), and Powell runs from the best point of a fixed scan. Same
+    endpoints, same bits.
     """
-    energy, frame = _Energy.build(start, end, mags, p), _box_frame(start)
-    lo = np.array([p.box_offset, -p.box_side / 2])
-    hi = lo + p.box_side
-
-    def batch(z):
-        # SciPy's bounded Powell can return a point worse than its start (its
-        # bounded line search skips the current point), so the box is kept by
-        # clipping plus a steep penalty on the excess instead.
-        inside = np.concatenate([np.clip(z[:, :2], lo, hi), z[:, 2:]], axis=1)
-        q, phi = _to_world(inside, frame)
-        excess = ((z[:, :2] - inside[:, :2]) ** 2).sum(-1) + _cone_violation(q, phi, start, end)
-        return energy(q, phi) + _PENALTY * excess
-
-    grid = _scan_grid(lo, hi, p.scan)
-    best = None
-    for z0 in grid[np.argsort(batch(grid), kind="stable")[: p.starts]]:
-        res = minimize(lambda z: float(batch(z[None, :])[0]), z0, method="Powell",
-                       options={"xtol": p.xtol, "ftol": p.ftol, "maxfev": p.maxfev})
-        if best is None or res.fun < best.fun:
-            best = res
-    z = np.concatenate([np.clip(best.x[:2], lo, hi), best.x[2:]])
-    xy, phi = _to_world(z[None, :], frame)
-    pose = np.array([xy[0, 0], xy[0, 1], math.remainder(phi[0], 2 * math.pi)])
-    return pose, float(energy(xy, phi)[0])
+    coef, prm, base = _search_arrays(start, end, mags, p)
+    out = _sector_minima(coef, prm, base, p.sectors, p.scan[0], p.scan[1], p.xtol, p.ftol,
+                         p.maxfev)
+    o, e_rev, e_lat = _box_frame(start)
+    xy = o + out[:, 1:2] * e_rev + out[:, 2:3] * e_lat
+    heading = np.remainder(out[:, 3] + math.pi, 2 * math.pi) - math.pi
+    return np.column_stack([out[:, 0], xy, heading])
 
 
-_PENALTY = 1e4  # weight of the box and heading-cone penalties (objective is O(10..100))
+def vturn_branches(start, end, *, mags, p: VTurnParams = DEFAULT_PARAMS) -> list[VTurnPath]:
+    """The optimal V-turn in each switch-back heading sector, from pose start to pose end.
 
-
-def _cone_violation(q: np.ndarray, phi: np.ndarray, start, end) -> np.ndarray:
-    """[K] squared violation of "the machine at the switch-back faces into the V".
-
-    At the apex of a V the machine heading points back toward where it
-    reversed from and on toward where it drives to (within 90° of both). A
-    heading outside that cone makes a spline piece double back on itself: a
-    hairpin whose sharp tip falls between the objective's samples and so
-    looks cheap, yet no operator drives it.
+    mags = (|C'| at start, at the switch-back, at end), m per unit s. A sector
+    whose heading cone is empty comes back with a penalty-sized objective.
     """
-    h = _heading(phi)
-    out = np.zeros(len(q))
-    for target in (start, end):
-        to = target[:2] - q
-        cos = (h * to).sum(-1) / np.maximum(np.linalg.norm(to, axis=-1), 1e-9)
-        out += np.minimum(cos, 0.0) ** 2
-    return out
-
-
-def _scan_grid(lo, hi, scan: tuple[int, int, int]) -> np.ndarray:
-    """[K, 3] box coordinates (a m, b m, φ rad) of the coarse scan, at cell centres."""
-    spans = ((lo[0], hi[0]), (lo[1], hi[1]), (-math.pi, math.pi))
-    axes = [a + (np.arange(k) + 0.5) * (b - a) / k for (a, b), k in zip(spans, scan, strict=True)]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
+    box = switchback_box(start, p)
+    paths = []
+    for k, (obj, *switch) in enumerate(_optimise_sectors(start, end, mags, p)):
+        switch = np.array(switch)
+        ctrl = _leg_controls(start, switch, end, mags)
+        paths.append(VTurnPath(start=start, end=end, switch=switch, ctrl=ctrl,
+                               lengths=_arc_lengths(ctrl, p.n_length), box=box,
+                               objective=float(obj), sector=k))
+    return paths
 
 
 def vturn_path(start, end, *, mags, p: VTurnParams = DEFAULT_PARAMS) -> VTurnPath:
     """The optimal V-turn from pose start [3] to pose end [3] (paper §4.2).
 
-    mags = (|C'| at start, at the switch-back, at end), m per unit s.
+    mags = (|C'| at start, at the switch-back, at end), m per unit s. It is the
+    branch (vturn_branches) with the lowest objective.
     """
-    start, end = np.asarray(start, dtype=float), np.asarray(end, dtype=float)
-    switch, obj = _optimise_switch(start, end, mags, p)
-    ctrl = _leg_controls(start, switch, end, mags)
-    return VTurnPath(start=start, end=end, switch=switch, ctrl=ctrl,
-                     lengths=_arc_lengths(ctrl, p.n_length), box=switchback_box(start, p),
-                     objective=obj)
+    branches = vturn_branches(start, end, mags=mags, p=p)
+    return min(branches, key=lambda path: path.objective)  # first (lowest sector) on a tie
 
 
 def dump_machine_pose(receiver_pose, p: VTurnParams = DEFAULT_PARAMS) -> np.ndarray:
@@ -415,12 +405,19 @@ def dump_machine_pose(receiver_pose, p: VTurnParams = DEFAULT_PARAMS) -> np.ndar
 
 def vturn_paths(dig_pose, dump_pose=RECEIVER_POSE, *, p: VTurnParams = DEFAULT_PARAMS):
     """(V-turn-1, V-turn-2) paths: dump → V1 → dig and dig → V2 → dump."""
+    b1, b2 = vturn_paths_branches(dig_pose, dump_pose, p=p)
+    return min(b1, key=lambda path: path.objective), min(b2, key=lambda path: path.objective)
+
+
+def vturn_paths_branches(dig_pose, dump_pose=RECEIVER_POSE, *,
+                         p: VTurnParams = DEFAULT_PARAMS) -> tuple[list, list]:
+    """Every branch (vturn_branches) of V-turn-1 and of V-turn-2 for one dig pose."""
     dig, dump = _check_pose(dig_pose, "dig pose"), dump_machine_pose(dump_pose, p)
     if math.hypot(dig[0] - dump[0], dig[1] - dump[1]) < 1e-3:
         raise InputError("dig and dump points coincide")
-    v1 = vturn_path(dump, dig, mags=(p.mag_dump, p.mag_v1, p.mag_dig), p=p)
-    v2 = vturn_path(dig, dump, mags=(p.mag_dig, p.mag_v2, p.mag_dump), p=p)
-    return v1, v2
+    b1 = vturn_branches(dump, dig, mags=(p.mag_dump, p.mag_v1, p.mag_dig), p=p)
+    b2 = vturn_branches(dig, dump, mags=(p.mag_dig, p.mag_v2, p.mag_dump), p=p)
+    return b1, b2
 
 
 # --- dynamics --------------------------------------------------------------------------------
@@ -440,25 +437,15 @@ def _leg_loop(length: float, mass: float, approach: bool, p: VTurnParams, record
     """
     m_tot = p.mass_vehicle + mass
     c_r = p.rolling_coeff * m_tot * p.g
-    dt, a_b = p.dt, p.brake_decel
-    v = s = u = t = work = 0.0
-    rows = [(0.0, 0.0, 0.0, 0.0)] if record else None
-    while True:
-        d_rem = length - s
-        if v > 0.0 and v * v >= 2.0 * a_b * d_rem:
-            return _brake(t, s, v, d_rem, m_tot, c_r, work, rows, dt)
-        v_t = p.v_approach if approach and d_rem <= p.approach_len else p.v_cruise
-        f_max = min(p.traction_max, p.wheel_power / max(v, 1e-6))
-        u_star = min(max((m_tot * (v_t - v) / p.throttle_tau + c_r) / f_max, 0.0), 1.0)
-        u = min(u_star, u + p.throttle_rate * dt)
-        f = u * f_max
-        v_new = max(v + (f - c_r) / m_tot * dt, 0.0)  # static friction holds a machine at rest
-        v_mid = 0.5 * (v + v_new)
-        s += v_mid * dt
-        work += f * v_mid * dt
-        v, t = v_new, t + dt
-        if rows is not None:
-            rows.append((t, s, v, f))
+    args = (length, m_tot, c_r, approach, p.v_cruise, p.v_approach, p.approach_len,
+            p.traction_max, p.wheel_power, p.throttle_tau, p.throttle_rate, p.dt, p.brake_decel)
+    t, s, v, work, steps = _leg_kernel(*args, np.empty((0, 4)))
+    rows = None
+    if record:  # a second, identical run fills the samples
+        samples = np.zeros((steps + 1, 4))
+        _leg_kernel(*args, samples)
+        rows = list(map(tuple, samples))
+    return _brake(t, s, v, length - s, m_tot, c_r, work, rows, p.dt)
 
 
 def _brake(t, s, v, d_rem, m_tot, c_r, work, rows, dt):
@@ -503,6 +490,304 @@ def path_time_work(path: VTurnPath, mass: float, *, approach_end: bool,
     return t_r + t_f, w_r + w_f
 
 
+# --- compiled kernels ------------------------------------------------------------------------
+#
+# The switch-back search runs one Powell minimisation per heading sector (12 per
+# V-turn) and the table runs it at thousands of poses, so the objective, SciPy's
+# Powell method and the leg dynamics are plain loops that Numba compiles. Without
+# Numba the same functions run as Python: the same maths, far slower.
+
+
+def _jit(fn):
+    """fn compiled by Numba (cached on disk) where Numba is installed, else fn itself."""
+    try:
+        import numba
+    except ImportError:  # pragma: no cover - numba is a dependency
+        return fn
+    return numba.njit(cache=True)(fn)
+
+
+@_jit
+def _objective(coef, prm, u0, u1, u2):
+    """Eq. (curve energy and distance) plus the cone penalty at search coordinates u.
+
+    The switch-back is a = a_mid + l2/2·sin u0 along the box's reverse axis,
+    b = l2/2·sin u1 across it and φ = centre + half·sin u2: every u lies in the box
+    and the heading sector, so Powell needs no bounds, and an optimum on a box edge
+    is a smooth stationary point instead of a kink in a penalty.
+    coef [2n, 5, 6]: d1x d1y d2x d2y d3x d3y at the 2n midpoint samples are
+    coef[:, 0] + a·coef[:, 1] + b·coef[:, 2] + cos φ·coef[:, 3] + sin φ·coef[:, 4].
+    prm [18]: box origin, e_rev, e_lat, start xy, end xy (0..9), a_mid, l2/2,
+    sector centre and half-width (10..13), γ (14..16), penalty weight (17).
+    """
+    a = prm[10] + prm[11] * math.sin(u0)
+    b = prm[11] * math.sin(u1)
+    phi = prm[12] + prm[13] * math.sin(u2)
+    ca, sa = math.cos(phi), math.sin(phi)
+    d = np.empty(6)
+    total = 0.0
+    for j in range(coef.shape[0]):
+        for r in range(6):
+            d[r] = (coef[j, 0, r] + a * coef[j, 1, r] + b * coef[j, 2, r]
+                    + ca * coef[j, 3, r] + sa * coef[j, 4, r])
+        speed2 = max(d[0] * d[0] + d[1] * d[1], 1e-12)
+        speed = math.sqrt(speed2)
+        cross12 = d[0] * d[3] - d[1] * d[2]
+        cross13 = d[0] * d[5] - d[1] * d[4]
+        kappa = cross12 / (speed2 * speed)
+        # dκ/du by the quotient rule; dκ/ds = (dκ/du) / |C'|
+        dkappa = (cross13 * speed2 - 3.0 * cross12 * (d[0] * d[2] + d[1] * d[3])) / (
+            speed2 * speed2 * speed2)
+        total += (prm[14] * kappa * kappa + prm[15] * dkappa * dkappa + prm[16]) * speed
+    qx = prm[0] + a * prm[2] + b * prm[4]
+    qy = prm[1] + a * prm[3] + b * prm[5]
+    violation = 0.0
+    # the heading cone: face back to the start and on to the end; outside it a piece
+    # doubles back into a hairpin whose tip falls between the samples (docs/vturn.md)
+    for t in range(2):
+        tx, ty = prm[6 + 2 * t] - qx, prm[7 + 2 * t] - qy
+        cos = (ca * tx + sa * ty) / max(math.sqrt(tx * tx + ty * ty), 1e-9)
+        if cos < 0.0:
+            violation += cos * cos
+    return total / (coef.shape[0] // 2) + prm[17] * violation
+
+
+@_jit
+def _along(coef, prm, p0, d, alpha):
+    """The objective at p0 + alpha·d (the line function of Powell's line searches)."""
+    return _objective(coef, prm, p0[0] + alpha * d[0], p0[1] + alpha * d[1],
+                      p0[2] + alpha * d[2])
+
+
+@_jit
+def _line_search(coef, prm, p0, d, tol):
+    """(alpha, f, evaluations): SciPy's bracket + Brent line minimisation along d from p0.
+
+    A line-for-line port of scipy.optimize's ``bracket`` (from 0, 1) and ``Brent``,
+    which ``_linesearch_powell`` uses; an invalid bracket returns its best point,
+    as SciPy's ``_recover_from_bracket_error`` does, and so does a bracket search
+    past 1,000 steps (where SciPy raises).
+    """
+    gold, grow = 1.618034, 110.0
+    xa, xb = 0.0, 1.0
+    fa, fb = _along(coef, prm, p0, d, xa), _along(coef, prm, p0, d, xb)
+    if fa < fb:
+        xa, xb, fa, fb = xb, xa, fb, fa
+    xc = xb + gold * (xb - xa)
+    fc = _along(coef, prm, p0, d, xc)
+    n = 3
+    it = 0
+    while fc < fb and it <= 1000:
+        it += 1
+        tmp1 = (xb - xa) * (fb - fc)
+        tmp2 = (xb - xc) * (fb - fa)
+        val = tmp2 - tmp1
+        denom = 2.0e-21 if abs(val) < 1e-21 else 2.0 * val
+        w = xb - ((xb - xc) * tmp2 - (xb - xa) * tmp1) / denom
+        wlim = xb + grow * (xc - xb)
+        if (w - xc) * (xb - w) > 0.0:
+            fw = _along(coef, prm, p0, d, w)
+            n += 1
+            if fw < fc:
+                xa, xb, fa, fb = xb, w, fb, fw
+                break
+            elif fw > fb:
+                xc, fc = w, fw
+                break
+            w = xc + gold * (xc - xb)
+            fw = _along(coef, prm, p0, d, w)
+            n += 1
+        elif (w - wlim) * (wlim - xc) >= 0.0:
+            w = wlim
+            fw = _along(coef, prm, p0, d, w)
+            n += 1
+        elif (w - wlim) * (xc - w) > 0.0:
+            fw = _along(coef, prm, p0, d, w)
+            n += 1
+            if fw < fc:
+                xb, xc = xc, w
+                w = xc + gold * (xc - xb)
+                fb, fc = fc, fw
+                fw = _along(coef, prm, p0, d, w)
+                n += 1
+        else:
+            w = xc + gold * (xc - xb)
+            fw = _along(coef, prm, p0, d, w)
+            n += 1
+        xa, xb, xc, fa, fb, fc = xb, xc, w, fb, fc, fw
+    valid = ((fb < fc and fb <= fa) or (fb < fa and fb <= fc)) and (
+        (xa < xb < xc) or (xc < xb < xa)) and math.isfinite(xa + xb + xc)
+    if not valid:
+        if fa <= fb and fa <= fc:
+            return xa, fa, n
+        return (xb, fb, n) if fb <= fc else (xc, fc, n)
+    # Brent's method on the bracket (SciPy's Brent.optimize, maxiter 500)
+    x = w = v = xb
+    fx = fw = fv = fb
+    a, b = (xa, xc) if xa < xc else (xc, xa)
+    deltax = rat = 0.0
+    for _ in range(500):
+        tol1 = tol * abs(x) + 1e-11
+        tol2 = 2.0 * tol1
+        xmid = 0.5 * (a + b)
+        if abs(x - xmid) < (tol2 - 0.5 * (b - a)):
+            break
+        if abs(deltax) <= tol1:
+            deltax = a - x if x >= xmid else b - x
+            rat = 0.3819660 * deltax
+        else:
+            tmp1 = (x - w) * (fx - fv)
+            tmp2 = (x - v) * (fx - fw)
+            p = (x - v) * tmp2 - (x - w) * tmp1
+            tmp2 = 2.0 * (tmp2 - tmp1)
+            if tmp2 > 0.0:
+                p = -p
+            tmp2 = abs(tmp2)
+            dx_temp = deltax
+            deltax = rat
+            if p > tmp2 * (a - x) and p < tmp2 * (b - x) and abs(p) < abs(0.5 * tmp2 * dx_temp):
+                rat = p * 1.0 / tmp2
+                u = x + rat
+                if (u - a) < tol2 or (b - u) < tol2:
+                    rat = tol1 if xmid - x >= 0 else -tol1
+            else:
+                deltax = a - x if x >= xmid else b - x
+                rat = 0.3819660 * deltax
+        if abs(rat) < tol1:
+            u = x + tol1 if rat >= 0 else x - tol1
+        else:
+            u = x + rat
+        fu = _along(coef, prm, p0, d, u)
+        n += 1
+        if fu > fx:
+            if u < x:
+                a = u
+            else:
+                b = u
+            if fu <= fw or w == x:
+                v, w, fv, fw = w, u, fw, fu
+            elif fu <= fv or v == x or v == w:
+                v, fv = u, fu
+        else:
+            if u >= x:
+                a = x
+            else:
+                b = x
+            v, w, x, fv, fw, fx = w, x, u, fw, fx, fu
+    return x, fx, n
+
+
+@_jit
+def _powell(coef, prm, x0, xtol, ftol, maxfev):
+    """(x [3], f, evaluations): SciPy's modified Powell method (``_minimize_powell``).
+
+    A port without bounds; maxfev is checked once per iteration instead of
+    interrupting a line search.
+    """
+    n_dim = 3
+    x = x0.copy()
+    fval = _objective(coef, prm, x[0], x[1], x[2])
+    nfev = 1
+    direc = np.eye(n_dim)
+    x1 = x.copy()
+    while True:
+        fx = fval
+        bigind = 0
+        delta = 0.0
+        for i in range(n_dim):
+            fx2 = fval
+            alpha, fval, k = _line_search(coef, prm, x,
+                                          direc[i], xtol * 100)
+            x = x + alpha * direc[i]
+            nfev += k
+            if fx2 - fval > delta:
+                delta = fx2 - fval
+                bigind = i
+        if 2.0 * (fx - fval) <= ftol * (abs(fx) + abs(fval)) + 1e-20 or nfev >= maxfev:
+            break
+        direc1 = x - x1
+        x1 = x.copy()
+        x2 = x + direc1
+        fx2 = _objective(coef, prm, x2[0], x2[1], x2[2])
+        nfev += 1
+        if fx > fx2:
+            t = 2.0 * (fx + fx2 - 2.0 * fval)
+            temp = fx - fval - delta
+            t *= temp * temp
+            temp = fx - fx2
+            t -= delta * temp * temp
+            if t < 0.0:
+                alpha, fval, k = _line_search(coef, prm, x,
+                                              direc1, xtol * 100)
+                nfev += k
+                step = alpha * direc1
+                x = x + step
+                if step[0] != 0.0 or step[1] != 0.0 or step[2] != 0.0:
+                    direc[bigind] = direc[n_dim - 1]
+                    direc[n_dim - 1] = step
+    return x, fval, nfev
+
+
+@_jit
+def _sector_minima(coef, prm, base, sectors, scan_a, scan_b, xtol, ftol, maxfev):
+    """[sectors, 5]: (objective, a m, b m, φ rad, evaluations) of each sector's switch-back.
+
+    Sector k holds the headings centre_k ± π/sectors, centre_k = base − π + (2k+1)π/sectors
+    (base: the box's reverse axis). Powell starts from the best point of a
+    scan_a × scan_b scan of the box (cell centres) at the sector's centre heading;
+    the first best wins. prm as in _objective; its sector entries are overwritten.
+    """
+    out = np.empty((sectors, 5))
+    x0 = np.zeros(3)
+    prm[13] = math.pi / sectors
+    for k in range(sectors):
+        prm[12] = base - math.pi + (2 * k + 1) * math.pi / sectors
+        best = math.inf
+        for i in range(scan_a):
+            for j in range(scan_b):
+                ua = math.asin(2.0 * (i + 0.5) / scan_a - 1.0)
+                ub = math.asin(2.0 * (j + 0.5) / scan_b - 1.0)
+                f = _objective(coef, prm, ua, ub, 0.0)
+                if f < best:
+                    best = f
+                    x0[0], x0[1], x0[2] = ua, ub, 0.0
+        x, f, nfev = _powell(coef, prm, x0, xtol, ftol, maxfev)
+        out[k, 0] = f
+        out[k, 1] = prm[10] + prm[11] * math.sin(x[0])
+        out[k, 2] = prm[11] * math.sin(x[1])
+        out[k, 3] = prm[12] + prm[13] * math.sin(x[2])
+        out[k, 4] = nfev + scan_a * scan_b
+    return out
+
+
+@_jit
+def _leg_kernel(length, m_tot, c_r, approach, v_cruise, v_approach, approach_len, f_trac,
+                power, tau, rate, dt, a_b, rows):
+    """Integrate one leg up to the start of braking; fills rows [K, 4] when it has K > 0.
+
+    Returns (t, s, v, work, steps). See _leg_loop for the model.
+    """
+    v = s = u = t = work = 0.0
+    steps = 0
+    while True:
+        d_rem = length - s
+        if v > 0.0 and v * v >= 2.0 * a_b * d_rem:
+            return t, s, v, work, steps
+        v_t = v_approach if approach and d_rem <= approach_len else v_cruise
+        f_max = min(f_trac, power / max(v, 1e-6))
+        u_star = min(max((m_tot * (v_t - v) / tau + c_r) / f_max, 0.0), 1.0)
+        u = min(u_star, u + rate * dt)
+        f = u * f_max
+        v_new = max(v + (f - c_r) / m_tot * dt, 0.0)  # static friction holds a machine at rest
+        v_mid = 0.5 * (v + v_new)
+        s += v_mid * dt
+        work += f * v_mid * dt
+        v, t = v_new, t + dt
+        steps += 1
+        if rows.shape[0] > steps:
+            rows[steps, 0], rows[steps, 1], rows[steps, 2], rows[steps, 3] = t, s, v, f
+
+
 # --- the direct model ---------------------------------------------------------------------
 
 
@@ -511,7 +796,7 @@ def vturn_cost(dig_pose, *, mass: float = 0.0, dump_pose=RECEIVER_POSE,
     """Direct V-turn model for one dig pose (x m, y m, θ rad): optimise, then integrate.
 
     mass is the load in kg carried on V-turn-2 (V-turn-1 runs empty).
-    Costs tens of milliseconds; the search uses models.vturn_table instead.
+    Costs a few tens of milliseconds (compiled); the search uses models.vturn_table.
     """
     mass = _check_mass(mass)
     v1, v2 = vturn_paths(dig_pose, dump_pose, p=p)

@@ -60,6 +60,8 @@ def _result(args, direct, looked: dict) -> dict:
                   "t2_s": looked["t2"], "w2_MJ": looked["w2"] / 1e6},
         "switchback_v1": _pose_json(sw1),
         "switchback_v2": _pose_json(sw2),
+        # which V shape won: the switch-back heading sector (models.vturn.vturn_branches)
+        "branch": {"v1": direct.details.v1.sector, "v2": direct.details.v2.sector},
         "legs_m": {"v1": direct.details.v1.lengths.tolist(),
                    "v2": direct.details.v2.lengths.tolist()},
     }
@@ -83,8 +85,8 @@ def _print_table(r: dict) -> None:
         sw = r[f"switchback_{k}"]
         legs = r["legs_m"][k]
         print(f"switch-back {k.upper()}: x={sw['x_m']:.2f} m y={sw['y_m']:.2f} m "
-              f"theta={sw['theta_deg']:.1f} deg; legs {legs[0]:.1f} m reverse + "
-              f"{legs[1]:.1f} m forward")
+              f"theta={sw['theta_deg']:.1f} deg (branch {r['branch'][k]}); legs "
+              f"{legs[0]:.1f} m reverse + {legs[1]:.1f} m forward")
     if "plot" in r:
         print(f"plot written to {r['plot']}")
 

@@ -7,17 +7,25 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline
+from scipy.optimize import minimize
 
 from models.errors import InputError
 from models.vturn import (
     _KNOTS,
     DEFAULT_PARAMS,
+    _box_frame,
+    _Energy,
+    _objective,
+    _powell,
+    _search_arrays,
     dump_machine_pose,
     leg_profile,
     leg_time_work,
     path_time_work,
     spline_control_points,
+    vturn_branches,
     vturn_cost,
+    vturn_path,
 )
 
 P = DEFAULT_PARAMS
@@ -148,3 +156,54 @@ def test_bad_leg_input():
         leg_time_work(-1.0)
     with pytest.raises(InputError):
         leg_time_work(float("inf"))
+
+
+# --- the switch-back search -------------------------------------------------------------
+
+DUMP = dump_machine_pose((-12.0, -3.0, math.radians(-30)))
+V1_MAGS = (P.mag_dump, P.mag_v1, P.mag_dig)
+
+
+def test_compiled_objective_equals_numpy_reference():
+    end = np.array([-3.0, 2.0, math.radians(60)])
+    coef, prm, base = _search_arrays(DUMP, end, V1_MAGS, P)
+    energy = _Energy.build(DUMP, end, V1_MAGS, P)
+    o, e_rev, e_lat = _box_frame(DUMP)
+    prm[12], prm[13] = base + 2.0, 0.3  # a sector centre and half-width
+    for u in np.random.default_rng(1).uniform(-3, 3, (10, 3)):
+        a, b = prm[10] + prm[11] * math.sin(u[0]), prm[11] * math.sin(u[1])
+        phi = prm[12] + prm[13] * math.sin(u[2])
+        q = o + a * e_rev + b * e_lat
+        h = _unit(phi)
+        cone = sum(min(h @ (t[:2] - q) / np.linalg.norm(t[:2] - q), 0.0) ** 2 for t in (DUMP, end))
+        want = energy(q[None], np.array([phi]))[0] + 1e4 * cone
+        assert _objective(coef, prm, *u) == pytest.approx(want, rel=1e-12)
+
+
+def test_compiled_powell_follows_scipy_powell_step_for_step():
+    """The Numba port of SciPy's Powell (with its bracket and Brent) takes the same path."""
+    coef, prm, base = _search_arrays(DUMP, np.array([-5.0, 2.0, math.radians(62)]), V1_MAGS, P)
+    for k in (2, 9, 10):
+        prm[12], prm[13] = base - math.pi + (2 * k + 1) * math.pi / 12, math.pi / 12
+        x0 = np.array([0.3, -0.5, 0.0])
+        ref = minimize(lambda u, prm=prm: _objective(coef, prm, u[0], u[1], u[2]), x0,
+                       method="Powell", options={"xtol": P.xtol, "ftol": P.ftol, "maxfev": 4000})
+        x, f, nfev = _powell(coef, prm, x0, P.xtol, P.ftol, 4000)
+        assert (f, nfev) == (ref.fun, ref.nfev)
+        np.testing.assert_array_equal(x, ref.x)
+
+
+def test_vturn_is_the_best_branch_and_branches_keep_their_sectors():
+    dig = np.array([-5.0, 2.0, math.radians(62)])  # two V shapes nearly tie here
+    branches = vturn_branches(DUMP, dig, mags=V1_MAGS)
+    assert [b.sector for b in branches] == list(range(P.sectors))
+    assert vturn_path(DUMP, dig, mags=V1_MAGS).objective == min(b.objective for b in branches)
+    _, e_rev, _ = _box_frame(DUMP)
+    width = 2 * math.pi / P.sectors
+    for b in branches:  # heading relative to the box, measured from its reverse axis − π
+        rel = (b.switch[2] - math.atan2(e_rev[1], e_rev[0]) + math.pi) % (2 * math.pi)
+        assert b.sector * width - 1e-9 <= rel <= (b.sector + 1) * width + 1e-9
+    best = min(b.objective for b in branches)
+    times = [path_time_work(b, 0.0, approach_end=True)[0] for b in branches
+             if b.objective < 1.03 * best]
+    assert max(times) - min(times) > 1.0  # near-equal objectives, over a second apart in time

@@ -81,8 +81,9 @@ def test_lookup_hits_nodes_and_batches_like_single_calls(tiny):
     _, table = tiny
     poses = TINY.poses()
     out = table.lookup(poses, 6000.0)
-    np.testing.assert_allclose(out.t1, table.t1.ravel())
-    np.testing.assert_allclose(out.w2, table.w2[..., 1].ravel())
+    # at a node the look-up is the node's best branch, its legs read off the leg tables
+    np.testing.assert_allclose(out.t1, table.t1.ravel(), rtol=2e-3)
+    np.testing.assert_allclose(out.w2, table.w2[..., 1].ravel(), rtol=2e-3)
     rng = np.random.default_rng(0)
     q = np.column_stack([rng.uniform(0, 2, 9), rng.uniform(1, 3, 9),
                          rng.uniform(math.radians(80), math.radians(100), 9)])
@@ -92,17 +93,40 @@ def test_lookup_hits_nodes_and_batches_like_single_calls(tiny):
         one = table.lookup(q[i:i + 1], m[i])
         for k in range(4):
             assert one[k][0] == pytest.approx(batch[k][i], rel=1e-12)
-    # V-turn-2 work is linear in load between the two mass nodes
-    mid = table.lookup(poses, 3000.0).w2
-    np.testing.assert_allclose(mid, table.w2.mean(-1).ravel())
+    # V-turn-2 is linear in load between the two mass nodes; V-turn-1 runs empty
+    lo, mid, hi = (table.lookup(poses, m) for m in (0.0, 3000.0, 6000.0))
+    np.testing.assert_allclose(mid.w2, 0.5 * (lo.w2 + hi.w2), rtol=1e-12)
+    np.testing.assert_allclose(mid.t2, 0.5 * (lo.t2 + hi.t2), rtol=1e-12)
+    np.testing.assert_array_equal(mid.t1, hi.t1)
 
 
 def test_grid_node_equals_direct_model(tiny):
     _, table = tiny
     c = vturn_cost((2.0, 1.0, math.radians(80)), mass=6000.0)
+    np.testing.assert_array_equal([table.t1[1, 0, 0], table.w2[1, 0, 0, 1]], [c.t1, c.w2])
     got = table.lookup([[2.0, 1.0, math.radians(80)]], 6000.0)
+    # the leg tables are linear over 1 cm of leg; the direct model's time has 10 ms steps
     np.testing.assert_allclose([got.t1[0], got.w1[0], got.t2[0], got.w2[0]],
-                               [c.t1, c.w1, c.t2, c.w2], rtol=1e-12)
+                               [c.t1, c.w1, c.t2, c.w2], rtol=2e-3)
+
+
+def test_table_follows_a_switch_of_branch_between_two_nodes():
+    """Regression: interpolating the optimal time across a branch switch was off by ~5 %.
+
+    At (-4.95, 2.05) the best V-turn-1 changes shape near 62.5°: time drops by
+    1.4 s. Nodes at 60° and 65°; the table follows each branch on its own side.
+    Close to the switch it can still pick the wrong one (docs/vturn.md).
+    """
+    grid = TableGrid.regular(x=(-5.0, -4.9, 2), y=(2.0, 2.1, 2), theta_deg=(60.0, 65.0, 2),
+                             mass=(0.0, 1000.0, 2))
+    table = build_table(grid=grid, workers=1, progress=False)
+    for deg in (61.0, 64.0):
+        pose = (-4.95, 2.05, math.radians(deg))
+        assert table.lookup([pose], 0.0).t1[0] == pytest.approx(vturn_cost(pose).t1, rel=0.015)
+    # the node optima, interpolated across the switch, miss by more than twice as much
+    mid = vturn_cost((-4.95, 2.05, math.radians(61.0))).t1
+    blend = 0.8 * table.t1[..., 0].mean() + 0.2 * table.t1[..., 1].mean()
+    assert abs(blend / mid - 1) > 0.02
 
 
 def test_heading_is_wrapped_before_the_range_check(tiny):
@@ -150,6 +174,21 @@ def test_shipped_table_is_current_and_small():
     assert size < 2_000_000
 
 
+def test_shipped_table_at_its_nodes_is_the_direct_model():
+    """Regression: at some nodes the look-up took another branch (28 % off in time).
+
+    Wrapping the heading moved it 2e-16 below the node, into the cell below,
+    where a branch missing at corners of ~1e-16 weight was refused.
+    """
+    table = VTurnTable.open(DEFAULT_PATH)
+    poses = DEFAULT_GRID.poses()
+    for k, m in enumerate(DEFAULT_GRID.mass):
+        got = table.lookup(poses, m)
+        want = (table.t1, table.w1, table.t2[..., k], table.w2[..., k])
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w.ravel(), rtol=2e-3)
+
+
 def _direct(task):
     pose, mass = task
     c = vturn_cost(pose, mass=mass)
@@ -157,26 +196,30 @@ def _direct(task):
 
 
 def test_shipped_table_matches_direct_model_on_random_poses():
-    """30 random off-grid poses (the 200-pose figure is in benchmarks/ and docs/vturn.md).
+    """Table vs direct model on 200 random off-grid poses (issue: median <= 1 %, max <= 3 %).
 
-    The median must be within 1 %. A few poses sit where two V-turn shapes
-    tie for the optimum and the optimal time jumps (docs/vturn.md, "Accuracy");
-    multilinear interpolation cannot follow a jump, so the tail is bounded
-    loosely here instead of by the 3 % goal.
+    The median goal holds; the max goal does not (docs/vturn.md, "Accuracy"):
+    where two branches of the V-turn nearly tie, or a branch's objective bends
+    sharply inside a cell, the table can pick the other branch and miss by the
+    jump in time (5-30 %). That happens at ~4 % of poses, mostly within ~7 m of
+    the receiver (x < 0 m), against ~9 % for the single-branch table this one
+    replaced. The bounds below hold the measured shares with some margin.
     """
     table = VTurnTable.open(DEFAULT_PATH)
     rng = np.random.default_rng(123)
     g = DEFAULT_GRID
-    n = 30
+    n = 200
     poses = np.column_stack([rng.uniform(g.x[0], g.x[-1], n), rng.uniform(g.y[0], g.y[-1], n),
                              rng.uniform(g.theta[0], g.theta[-1], n)])
     mass = rng.uniform(0, g.mass[-1], n)
     with ProcessPoolExecutor(2) as ex:
-        direct = np.array(list(ex.map(_direct, list(zip(poses, mass, strict=True)))))
-    rel = np.abs(np.column_stack(table.lookup(poses, mass)) - direct) / direct
+        direct = np.array(list(ex.map(_direct, list(zip(poses, mass, strict=True)),
+                                      chunksize=8)))
+    rel = np.abs(np.column_stack(table.lookup(poses, mass)) - direct) / direct  # t1 w1 t2 w2
     assert (np.median(rel, axis=0) <= 0.01).all(), np.median(rel, axis=0)
-    assert ((rel > 0.03).mean(axis=0) <= 0.2).all(), rel.max(axis=0)
-    assert (rel[:, [1, 3]] <= 0.03).all()  # work: within 3 % everywhere
+    miss = (rel > 0.03).any(axis=1)
+    assert miss.mean() <= 0.08, rel.max(axis=0)
+    assert miss[poses[:, 0] >= 0.0].mean() <= 0.03, rel[poses[:, 0] >= 0.0].max(axis=0)
 
 
 # --- entry points, run as users run them ------------------------------------------------------
