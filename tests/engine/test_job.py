@@ -28,7 +28,7 @@ def test_sweeps_expand_and_deduplicate():
     assert "seed-1/N5/tree-d3-w2-1-4-closed" in labels
 
 
-@pytest.mark.parametrize("name", ["reference.toml", "study.toml"])
+@pytest.mark.parametrize("name", ["reference.toml", "study.toml", "study-2core.toml"])
 def test_shipped_job_files_are_valid(name):
     job = load_job(EXAMPLES / name)
     assert job.searches
