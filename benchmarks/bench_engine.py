@@ -70,6 +70,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny smoke-test budget")
     ap.add_argument("--model", choices=("neural", "oracle"), default="neural")
+    ap.add_argument("--serial-from", nargs=2, type=float, metavar=("SECONDS", "PREDICTIONS"),
+                    help="reuse a serial measurement of (a) instead of timing it again")
     args = ap.parse_args(argv)
 
     import numpy as np
@@ -87,7 +89,11 @@ def main(argv=None) -> int:
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
           f"{platform.python_version()}; world model {model.identity}")
 
-    t_serial, n_serial = _serial(model, table, horizon, depth)
+    if args.serial_from:
+        t_serial, n_serial = args.serial_from[0], int(args.serial_from[1])
+        print("    (serial figure reused from an earlier run, not re-timed)")
+    else:
+        t_serial, n_serial = _serial(model, table, horizon, depth)
     per_pred = t_serial / max(n_serial, 1)
     print(f"(a) pile 0, tree d={depth}, N={horizon}")
     print(f"    serial evaluator: {t_serial:8.2f} s  {n_serial} predictions "

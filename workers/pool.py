@@ -26,8 +26,10 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
     if address is None:
         # address="local" always starts a fresh Ray, even where RAY_ADDRESS is set or a
         # cluster is registered on this machine (it would reject num_cpus otherwise).
-        ray.init(address="local", num_cpus=workers or os.cpu_count(), include_dashboard=False,
-                 log_to_driver=False, logging_level="ERROR")
+        # At least every core: a later pool in this process may want more workers than
+        # the first one did, and actors beyond the CPU count would wait forever.
+        ray.init(address="local", num_cpus=max(workers or 0, os.cpu_count() or 1),
+                 include_dashboard=False, log_to_driver=False, logging_level="ERROR")
         return
     _check_reachable(address)
     try:
@@ -61,7 +63,11 @@ class WorkerPool:
 
         from workers.actor import EvaluationWorker
 
-        n = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+        cpus = int(ray.cluster_resources().get("CPU", 1))
+        n = workers or max(1, cpus)
+        if n > cpus:
+            raise InputError(f"{n} workers asked for, but the Ray cluster has {cpus} CPUs "
+                             "(each worker takes one)")
         self._model_ref, self._vturn_ref = ray.put(model), ray.put(vturn)
         # Core pinning by pool index is only right when all actors share this machine.
         pin = address is None
