@@ -32,10 +32,20 @@ CACHE_FORMAT = "wlplan-cache-1"
 
 
 def state_hash(hf) -> str:
-    """Content hash of a pile state: its heights' bytes, shape, origin and cell size."""
+    """Content hash of a pile state: its heights' bytes, shape, origin and cell size.
+
+    Remembered on the state: a Heightfield's heights are read-only, and the
+    coordinator asks for the same state's hash several times per round.
+    """
+    known = getattr(hf, "__dict__", {}).get("_content_hash")
+    if known is not None:
+        return known
     h = hashlib.sha256(hf.z.tobytes())
     h.update(repr((hf.z.shape, hf.origin, hf.cell)).encode())
-    return h.hexdigest()
+    digest = h.hexdigest()
+    if not hf.z.flags.writeable:
+        object.__setattr__(hf, "_content_hash", digest)
+    return digest
 
 
 def eval_key(state: str, model_id: str, vturn_id: str, settings: Settings) -> str:

@@ -11,7 +11,9 @@ rerun resumes where it stopped, and a finished one computes nothing.
 
 from __future__ import annotations
 
+import logging
 import math
+import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 
@@ -22,6 +24,8 @@ from engine.evaluators import Counters
 from engine.search import Evaluate, Expand, Settings
 from models.heightfield import Heightfield
 from workers import evaluation
+
+log = logging.getLogger(__name__)
 
 
 def _settings_kw(s: Settings) -> dict:
@@ -77,10 +81,14 @@ class Coordinator:
     """Advances a job graph of searches level by level against a backend and a cache."""
 
     def __init__(self, backend, *, model_id: str, vturn_id: str, cache: StateCache | None = None,
-                 batch_rows: int = 256):
+                 batch_rows: int = 256, flush_every_s: float = 2.0):
         self.backend, self.model_id, self.vturn_id = backend, model_id, vturn_id
         self.cache = cache if cache is not None else StateCache(None)
         self.batch_rows = batch_rows
+        # A Zarr segment costs ~10 ms to create whatever its size, and rounds can be ~50 ms:
+        # writing every round cost a fifth of a one-search job. A killed run loses at most
+        # this many seconds of work.
+        self.flush_every_s = flush_every_s
         self.rounds = 0
 
     def run(self, searches: dict[str, object]) -> dict[str, tuple[object, Counters]]:
@@ -89,12 +97,23 @@ class Coordinator:
         done: dict[str, tuple[object, Counters]] = {}
         for label, gen in searches.items():
             self._advance(label, _Live(gen, None), None, live, done, first=True)
-        while live:
-            self.rounds += 1
-            answers = self._round(live)
-            self.cache.flush()  # this round's new entries reach disk together
-            for label in list(live):
-                self._advance(label, live[label], answers[label], live, done)
+        last_flush = time.monotonic()
+        try:
+            while live:
+                self.rounds += 1
+                answers = self._round(live)
+                if time.monotonic() - last_flush >= self.flush_every_s:
+                    self.cache.flush()  # whole rounds reach disk together
+                    last_flush = time.monotonic()
+                for label in list(live):
+                    self._advance(label, live[label], answers[label], live, done)
+        except BaseException:
+            try:  # on an error or Ctrl-C too, what was computed is kept for the rerun
+                self.cache.flush()
+            except Exception:  # noqa: BLE001 - the original error is the one to report
+                log.exception("could not write the cache's last entries")
+            raise
+        self.cache.flush()
         return done
 
     def _advance(self, label, item: _Live, answer, live, done, *, first=False) -> None:

@@ -9,6 +9,7 @@ the coordinator) and are fetched here, never pickled per call.
 from __future__ import annotations
 
 import os
+import time
 
 import ray
 
@@ -48,22 +49,28 @@ class EvaluationWorker:
         self.model, self.vturn = model, vturn
         self.calls = 0
         self.rows = 0
+        self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
 
     def evaluate(self, state_refs: list, settings: dict) -> list:
         states = ray.get(state_refs)
+        t0 = time.perf_counter()
         out = evaluation.evaluate_states(self.model, self.vturn, states, **settings)
+        self.busy_s += time.perf_counter() - t0
         self.calls += 1
         self.rows += sum(len(r) for r in out)
         return out
 
     def expand(self, state_refs: list, poses, a_load) -> list:
         states = ray.get(state_refs)
+        t0 = time.perf_counter()
         out = evaluation.expand_states(self.model, states, poses, a_load)
+        self.busy_s += time.perf_counter() - t0
         self.calls += 1
         return [h.z for h in out]
 
     def info(self) -> dict:
         ctx = ray.get_runtime_context()
         return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,
-                "calls": self.calls, "rows": self.rows, "model": self.model.identity}
+                "calls": self.calls, "rows": self.rows, "busy_s": round(self.busy_s, 3),
+                "model": self.model.identity}
 
