@@ -102,6 +102,8 @@ class StateCache:
         self._index: dict[str, dict] = {}
         self.stats = CacheStats()
         self._root = None
+        self._executor = None  # one background writer thread, made on first use
+        self._writer = None  # its pending write, if any
         if self.path is not None:
             import zarr
 
@@ -135,22 +137,50 @@ class StateCache:
     def put_child(self, key: str, hf) -> None:
         self._put("children", key, hf.z, {})
 
-    def flush(self) -> None:
-        """Write the entries put since the last flush to disk (one segment per kind)."""
+    def flush(self, *, wait: bool = True) -> None:
+        """Write the entries put since the last flush to disk (one segment per kind).
+
+        ``wait=False`` hands the write to a background thread and returns at once:
+        compressing and hashing a round's piles (~0.1 s per 100 states) then overlaps
+        with the workers' next round instead of delaying it. Writes stay in order (the
+        next flush waits for the previous one), and an error in one is raised by the
+        next flush.
+        """
         if self._root is None:
             return
-        lines = []
+        self._wait_writer()
+        jobs = []
         for group, items in self._pending.items():
             if items:
-                lines += self._write_segment(group, items)
+                jobs.append((group, f"seg-{self._segments:06d}", items))
+                self._segments += 1
         self._pending = {"evals": [], "children": []}
-        if lines:
-            with open(self.path / "index.jsonl", "a") as f:
-                f.write("".join(json.dumps(e) + "\n" for e in lines))
-                f.flush()
-                os.fsync(f.fileno())
-            for e in lines:
-                self._index[e["k"]] = e
+        if not jobs:
+            return
+        if wait:
+            self._write(jobs)
+            return
+        if self._executor is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._executor = ThreadPoolExecutor(1, thread_name_prefix="cache-writer")
+        self._writer = self._executor.submit(self._write, jobs)
+
+    def _wait_writer(self) -> None:
+        if self._writer is not None:
+            writer, self._writer = self._writer, None
+            writer.result()
+
+    def _write(self, jobs: list) -> None:
+        lines = []
+        for group, name, items in jobs:
+            lines += self._write_segment(group, name, items)
+        with open(self.path / "index.jsonl", "a") as f:
+            f.write("".join(json.dumps(e) + "\n" for e in lines))
+            f.flush()
+            os.fsync(f.fileno())
+        for e in lines:
+            self._index[e["k"]] = e
 
     def __len__(self) -> int:
         return len(self._mem)
@@ -197,9 +227,7 @@ class StateCache:
             self._pending[group].append((key, data))
             self.stats.writes += 1
 
-    def _write_segment(self, group: str, items: list) -> list[dict]:
-        name = f"seg-{self._segments:06d}"
-        self._segments += 1
+    def _write_segment(self, group: str, name: str, items: list) -> list[dict]:
         node = self._root[group]
         if group == "children":
             stack = np.stack([d for _, d in items])

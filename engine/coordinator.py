@@ -49,6 +49,9 @@ class LocalBackend:
         return [[h.z for h in evaluation.expand_states(self.model, states, p, a)]
                 for states, p, a in batches]
 
+    def end_round(self) -> None:
+        pass
+
 
 class RayBackend:
     """Batches sent to a :class:`workers.pool.WorkerPool`; states travel by reference."""
@@ -67,7 +70,12 @@ class RayBackend:
     def expand(self, batches):
         futs = [self.pool.submit("expand", [self.pool.put(state_hash(h), h) for h in states],
                                  p, a) for states, p, a in batches]
-        return self.pool.gather(futs)
+        # Workers send back only the changed box of each child (workers.evaluation.diff_patch).
+        return [[evaluation.apply_patch(h.z, patch) for h, patch in zip(b[0], got, strict=True)]
+                for b, got in zip(batches, self.pool.gather(futs), strict=True)]
+
+    def end_round(self) -> None:
+        self.pool.end_round()
 
 
 @dataclass
@@ -102,8 +110,9 @@ class Coordinator:
             while live:
                 self.rounds += 1
                 answers = self._round(live)
+                self.backend.end_round()
                 if time.monotonic() - last_flush >= self.flush_every_s:
-                    self.cache.flush()  # whole rounds reach disk together
+                    self.cache.flush(wait=False)  # whole rounds reach disk together
                     last_flush = time.monotonic()
                 for label in list(live):
                     self._advance(label, live[label], answers[label], live, done)

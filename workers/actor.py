@@ -50,9 +50,12 @@ class EvaluationWorker:
         self.calls = 0
         self.rows = 0
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
+        self.fetch_s = 0.0  # time spent fetching pile states from the object store
 
     def evaluate(self, state_refs: list, settings: dict) -> list:
+        t0 = time.perf_counter()
         states = ray.get(state_refs)
+        self.fetch_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         out = evaluation.evaluate_states(self.model, self.vturn, states, **settings)
         self.busy_s += time.perf_counter() - t0
@@ -61,16 +64,19 @@ class EvaluationWorker:
         return out
 
     def expand(self, state_refs: list, poses, a_load) -> list:
+        t0 = time.perf_counter()
         states = ray.get(state_refs)
+        self.fetch_s += time.perf_counter() - t0
         t0 = time.perf_counter()
         out = evaluation.expand_states(self.model, states, poses, a_load)
         self.busy_s += time.perf_counter() - t0
         self.calls += 1
-        return [h.z for h in out]
+        return [evaluation.diff_patch(p.z, h.z) for p, h in zip(states, out, strict=True)]
 
     def info(self) -> dict:
         ctx = ray.get_runtime_context()
         return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,
                 "calls": self.calls, "rows": self.rows, "busy_s": round(self.busy_s, 3),
+                "fetch_s": round(self.fetch_s, 3),
                 "model": self.model.identity}
 

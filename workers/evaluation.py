@@ -68,3 +68,24 @@ def expand_states(model, states: list, poses: np.ndarray, a_load: np.ndarray) ->
         return []
     return model.expand(list(states), np.asarray(poses, np.float64),
                         np.asarray(a_load, np.float64))
+
+
+def diff_patch(parent: np.ndarray, child: np.ndarray) -> tuple[int, int, int, int, np.ndarray]:
+    """The smallest box (rows r0:r1, cols c0:c1) outside which ``child`` equals ``parent``,
+    and the child's heights inside it: a loading changes a few m² of a map of ~600 m²,
+    so a worker sends this instead of the whole [ny, nx] child."""
+    rows = np.flatnonzero((parent != child).any(axis=1))
+    if len(rows) == 0:
+        return 0, 0, 0, 0, np.zeros((0, 0), child.dtype)
+    cols = np.flatnonzero((parent[rows[0] : rows[-1] + 1] != child[rows[0] : rows[-1] + 1])
+                          .any(axis=0))
+    r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+    return r0, r1, c0, c1, np.ascontiguousarray(child[r0:r1, c0:c1])
+
+
+def apply_patch(parent: np.ndarray, patch: tuple) -> np.ndarray:
+    """Inverse of :func:`diff_patch`: the child's heights, bit for bit."""
+    r0, r1, c0, c1, box = patch
+    z = np.array(parent, copy=True)
+    z[r0:r1, c0:c1] = box
+    return z

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-from collections import OrderedDict
 
 from models.errors import InputError
 
@@ -73,9 +72,17 @@ class WorkerPool:
         pin = address is None
         self.actors = [EvaluationWorker.remote(self._model_ref, self._vturn_ref, i, pin)
                        for i in range(n)]
-        self._refs: OrderedDict[str, object] = OrderedDict()  # state hash -> ObjectRef
-        self._max_refs = 4096
+        # state hash -> ObjectRef, for the states of this round and the last one: an
+        # Expand round sends the states the round before evaluated, and nothing older is
+        # sent again (the coordinator's cache answers it). Holding more only pins
+        # object-store memory (an LRU of 4,096 states pinned ~1 GB).
+        self._refs: dict[str, object] = {}
+        self._last_refs: dict[str, object] = {}
         self._next = 0
+        # Wait for every actor's constructor (importing torch, unpacking the model: ~2 s)
+        # here, so the job's wall-clock measures planning, not start-up, and a worker that
+        # cannot start fails the job before anything is written.
+        ray.get([a.info.remote() for a in self.actors])
 
     def __len__(self) -> int:
         return len(self.actors)
@@ -86,12 +93,15 @@ class WorkerPool:
 
         ref = self._refs.get(key)
         if ref is None:
-            ref = self._refs[key] = ray.put(hf)
-            if len(self._refs) > self._max_refs:
-                self._refs.popitem(last=False)
-        else:
-            self._refs.move_to_end(key)
+            ref = self._last_refs.get(key)
+            if ref is None:
+                ref = ray.put(hf)
+            self._refs[key] = ref
         return ref
+
+    def end_round(self) -> None:
+        """Release the references of states not sent in this round or the last."""
+        self._last_refs, self._refs = self._refs, {}
 
     def submit(self, method: str, *args):
         """Send one batch to the next actor (round robin); returns a future."""

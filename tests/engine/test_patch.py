@@ -1,0 +1,30 @@
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from models.listup import listup
+from models.pile import reference_pile
+from models.simulator import A_LOAD_INITIAL, simulate
+from workers.evaluation import apply_patch, diff_patch
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.integers(0, 30), st.integers(0, 30))
+def test_patch_round_trip_is_exact_and_minimal(seed, h, w):
+    rng = np.random.default_rng(seed)
+    parent = rng.random((31, 37)).astype(np.float32)
+    child = parent.copy()
+    r0, c0 = rng.integers(0, 31 - min(h, 30)), rng.integers(0, 37 - min(w, 30))
+    child[r0 : r0 + h, c0 : c0 + w] += 1.0
+    patch = diff_patch(parent, child)
+    assert np.array_equal(apply_patch(parent, patch), child)
+    assert patch[4].size == h * w  # exactly the changed box, nothing more
+    assert not np.shares_memory(apply_patch(parent, patch), parent)
+
+
+def test_a_loading_patch_is_small_and_exact():
+    hf = reference_pile(0)
+    child = simulate(hf, listup(hf)[3], A_LOAD_INITIAL).heightfield
+    patch = diff_patch(hf.z, child.z)
+    assert np.array_equal(apply_patch(hf.z, patch), child.z)
+    assert 0 < patch[4].size < hf.z.size / 10
