@@ -6,8 +6,12 @@
     the engine with 1 and 2 Ray workers, same job, same machine, one run.
 (b) the engine on 10 piles × d ∈ {1, 2, 4, 8}, N = 15, as one job graph, with
     1 and 2 workers; the serial time estimated from (a)'s per-prediction cost.
-Reports wall-clock, predictions per second, cache hit rate and peak memory (the
-driver's plus every worker process's peak RSS). ``--quick`` shrinks both to a
+Reports wall-clock (end to end, including starting Ray and the workers, and the
+job graph alone), predictions per second, cache hit rate and peak memory: the
+largest proportional set size (PSS) of the driver and every process under it
+(Ray's raylet, GCS, object store and workers), sampled every 0.2 s. PSS splits
+shared pages between the processes that map them; the earlier per-process peak
+RSS counted the object store and torch's libraries once per process. ``--quick`` shrinks both to a
 smoke test (N = 2, two piles) so the test suite can run this script.
 """
 
@@ -16,8 +20,8 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import resource
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -36,34 +40,88 @@ def _serial(model, table, horizon: int, depth: int) -> tuple[float, int]:
     return time.perf_counter() - t0, ev.counters.requested
 
 
-def _peak_rss_mb(pids) -> float:
-    """Peak resident memory of this process plus the given worker processes, MB."""
-    total = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+def _descendants(root: int) -> list[int]:
+    """``root`` and every process below it (embedded Ray's raylet, GCS, object store and
+    workers are all children of the driver)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+        except (OSError, IndexError, ValueError):
+            pass
+    out, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        out.append(pid)
+        todo += children.get(pid, [])
+    return out
+
+
+def _pss_mb(pids) -> dict[str, float]:
+    """Proportional set size per process name over ``pids``, MB: shared pages (the object
+    store, torch's libraries) are split between the processes mapping them, not counted
+    twice."""
+    out: dict[str, float] = {}
     for pid in pids:
         try:
-            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-                if line.startswith("VmHWM:"):
-                    total += int(line.split()[1]) / 1024
+            name = Path(f"/proc/{pid}/comm").read_text().strip()
+            for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    out[name] = out.get(name, 0.0) + int(line.split()[1]) / 1024
+                    break
         except OSError:
             pass
-    return total
+    return out
+
+
+class _PeakMemory(threading.Thread):
+    """Samples the PSS of this process tree once a second (a cheap read, so the sampler
+    does not slow the job it measures); ``peak`` is the largest sum seen and ``at_peak``
+    its split by process name."""
+
+    def __init__(self):
+        super().__init__(daemon=True)
+        self.peak, self.at_peak, self._done = 0.0, {}, threading.Event()
+
+    def run(self):
+        while True:
+            sample = _pss_mb(_descendants(os.getpid()))
+            if sum(sample.values()) > self.peak:
+                self.peak, self.at_peak = sum(sample.values()), sample
+            if self._done.wait(1.0):
+                break
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._done.set()
+        self.join()
 
 
 def _engine(job_dict, model, workers: int, out: Path) -> dict:
     import json
 
+    import ray
+
     from engine.job import parse_job
     from engine.runner import run_job
 
+    if ray.is_initialized():  # every configuration pays for starting its own Ray
+        ray.shutdown()
     t0 = time.perf_counter()
-    recs = run_job(parse_job(job_dict), out, workers=workers, model=model, progress=False)
+    with _PeakMemory() as mem:
+        recs = run_job(parse_job(job_dict), out, workers=workers, model=model, progress=False)
     wall = time.perf_counter() - t0
     summary = json.loads((out / "job.json").read_text())
     req = sum(r["predictions"]["requested"] for r in recs.values())
     comp = sum(r["predictions"]["computed"] for r in recs.values())
-    pids = [w["pid"] for w in summary["workers"]]
-    return {"wall": wall, "requested": req, "computed": comp, "searches": len(recs),
-            "mem_mb": _peak_rss_mb(pids), "hit_rate": 1 - comp / max(req, 1)}
+    busy = max(w["busy_s"] for w in summary["workers"])
+    return {"wall": wall, "graph": summary["wall_clock_s"], "requested": req, "computed": comp,
+            "searches": len(recs), "mem_mb": mem.peak, "mem_split": mem.at_peak,
+            "hit_rate": 1 - comp / max(req, 1), "busy": busy}
 
 
 def main(argv=None) -> int:
@@ -103,20 +161,25 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for workers in (1, 2):
             r = _engine(job_a, model, workers, Path(tmp) / f"a{workers}")
-            print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s  requested "
+            print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
+                  f"{r['graph']:.2f} s, busiest worker {r['busy']:.2f} s)  requested "
                   f"{r['requested']}, computed {r['computed']} (hit rate "
-                  f"{r['hit_rate']:.0%})  speed-up x{t_serial / r['wall']:.1f}")
+                  f"{r['hit_rate']:.0%})  speed-up x{t_serial / r['wall']:.1f} end to end, "
+                  f"x{t_serial / r['graph']:.1f} job graph")
         job_b = {"model": args.model, "horizon": horizon,
                  "sweep": [{"piles": piles, "strategies": ["tree"], "depths": depths}]}
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
         for workers in (1, 2):
             r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}")
             est = r["requested"] * per_pred
-            print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s  {r['searches']} "
+            print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
+                  f"{r['graph']:.1f} s)  {r['searches']} "
                   f"searches, requested {r['requested']}, computed {r['computed']} "
                   f"(hit rate {r['hit_rate']:.0%}), {r['requested'] / r['wall']:.0f} "
-                  f"requested predictions/s, peak memory {r['mem_mb']:.0f} MB; serial "
+                  f"requested predictions/s, peak memory (PSS) {r['mem_mb']:.0f} MB; serial "
                   f"estimate {est:.0f} s (x{est / r['wall']:.0f})")
+            split = sorted(r["mem_split"].items(), key=lambda kv: -kv[1])
+            print("        memory at peak, MB: " + ", ".join(f"{k} {v:.0f}" for k, v in split))
     return 0
 
 

@@ -102,6 +102,7 @@ class StateCache:
         self._index: dict[str, dict] = {}
         self.stats = CacheStats()
         self._root = None
+        self._open: dict[str, object] = {}  # segment -> open Zarr array (see _segment)
         self._executor = None  # one background writer thread, made on first use
         self._writer = None  # its pending write, if any
         if self.path is not None:
@@ -204,7 +205,7 @@ class StateCache:
 
     def _read(self, group: str, key: str, entry: dict):
         try:
-            arr = self._root[group][entry["s"]]
+            arr = self._segment(group, entry["s"])
             if group == "children":
                 data = np.asarray(arr[entry["a"]])
             else:
@@ -219,6 +220,19 @@ class StateCache:
             self._index.pop(group + "/" + key, None)
             return None
         return data, {}
+
+    def _segment(self, group: str, name: str):
+        """The open Zarr array of a segment. Opening one reads and parses its metadata
+        (~5 ms); a resumed or rerun job reads thousands of entries from a few hundred
+        segments, so handles are kept (a bounded number: each is small)."""
+        key = group + "/" + name
+        arr = self._open.get(key)
+        if arr is None:
+            arr = self._root[group][name]
+            if len(self._open) >= 1024:
+                self._open.pop(next(iter(self._open)))
+            self._open[key] = arr
+        return arr
 
     def _put(self, group: str, key: str, data: np.ndarray, attrs: dict) -> None:
         data = np.ascontiguousarray(data)

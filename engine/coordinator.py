@@ -206,7 +206,10 @@ class Coordinator:
         if not todo:
             return
         items = list(todo.items())
-        step = self._batches(len(items), 1.0)
+        # A Φ expansion weighs as 4 candidate rows: a worker's Φ activations and the states
+        # it holds for a call grow with the batch (256 per call measured 1.25 GB per worker,
+        # 64 per call costs no throughput).
+        step = self._batches(len(items), 4.0)
         batches, owners = [], []
         for i in range(0, len(items), step):
             chunk = items[i : i + step]

@@ -110,18 +110,24 @@ def _plt():
 
 
 def _fig_depth(sweeps: dict, path: Path) -> None:
+    """Left: Σ wᵀP against d, as % change from d = 1 (horizons differ 3× in scale, so raw
+    sums would flatten every curve); right: predictions per search."""
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
     for n, sw in sorted(sweeps.items()):
         ds = sorted(sw)
-        a.plot(ds, [sw[d][0] for d in ds], "o-", label=f"N={n} executed")
-        a.plot(ds, [sw[d][1] for d in ds], "x--", label=f"N={n} predicted")
+        base = sw[ds[0]]
+        a.plot(ds, [100 * (sw[d][0] / base[0] - 1) for d in ds], "o-", label=f"N={n} executed")
+        a.plot(ds, [100 * (sw[d][1] / base[1] - 1) for d in ds], "x--", label=f"N={n} predicted")
         b.semilogy(ds, [sw[d][2] for d in ds], "o-", label=f"N={n} requested")
-        b.semilogy(ds, [max(sw[d][3], 1) for d in ds], "x--", label=f"N={n} computed")
+        comp = [(d, sw[d][3]) for d in ds if sw[d][3] > 0]  # 0: all charged to other searches
+        if comp:
+            b.semilogy(*zip(*comp, strict=True), "x--", label=f"N={n} computed")
+    a.axhline(0, color="0.6", lw=0.8)
     a.set_xlabel("search depth d")
-    a.set_ylabel("Σ wᵀP over the horizon (mean over piles)")
+    a.set_ylabel(f"Σ wᵀP vs d = {min(min(sw) for sw in sweeps.values())} [%] (lower is better)")
     b.set_xlabel("search depth d")
-    b.set_ylabel("predictions per search")
+    b.set_ylabel("predictions per search (mean over piles)")
     a.legend(fontsize=7)
     b.legend(fontsize=7)
     fig.tight_layout()
@@ -187,6 +193,9 @@ def write_report(folder: Path, out: Path) -> Path:
           f"Built by `wlplan report` from {len(recs)} result records under `{folder}`; "
           "nothing is recomputed. Executed = replayed in the reference simulator; "
           "predicted = what the world model expected.\n\n"]
+    if (out / "discussion.md").exists():  # written by people, kept across regenerations
+        md.append("What agrees with the paper and what does not, and why: "
+                  "[discussion.md](discussion.md).\n\n")
     text, _ = table2(recs, n_main)
     md += ["## Table 2: baselines\n\n", text, "\n"]
     md += _figs_for_pile(recs, n_main, fig, plot_pile, plot_subtasks, plot_dig_sequence,
@@ -196,6 +205,10 @@ def write_report(folder: Path, out: Path) -> Path:
         _fig_depth(sweeps, fig / "depth_sweep.png")
         md += ["## Performance and predictions against depth (Fig. 5)\n\n",
                "![depth](figures/depth_sweep.png)\n\n",
+               "Requested and computed predictions are means per search. *Computed* counts "
+               "what a search caused to be computed: an entry several searches of the job "
+               "ask for is charged to the first, so shallow searches that share the "
+               "baselines' and each other's entries show few.\n\n",
                "| N | d | Σ wᵀP executed | Σ wᵀP predicted | requested | computed | piles |\n",
                "|---|---|---|---|---|---|---|\n"]
         for n, sw in sorted(sweeps.items(), reverse=True):
@@ -266,23 +279,32 @@ def _loops_and_predictions(recs) -> list[str]:
 
 
 def _weights(recs) -> list[str]:
-    groups = defaultdict(list)
+    # Compare like with like: searches that differ in w alone (same strategy, depth,
+    # horizon and loop), for each such setting the job holds more than one w for.
+    by_setting = defaultdict(lambda: defaultdict(list))
     for r in recs:
-        groups[tuple(r["scenario"]["weights"])].append(r)
-    if len(groups) < 2:
+        setting = (r["strategy"], r["depth"], len(r["cycles"]), r["closed_loop"])
+        by_setting[setting][tuple(r["scenario"]["weights"])].append(r)
+    swept = {k: v for k, v in by_setting.items() if len(v) > 1}
+    if not swept:
         return []
     md = ["## Weight sweep: what digging emerges\n\n",
-          "| w | searches | mean M per cycle [t] | mean load T [s] | mean V-turn T [s] | "
-          "mean total W per cycle [MJ] | mean dig x [m] |\n", "|---|---|---|---|---|---|---|\n"]
-    for w, rs in sorted(groups.items()):
-        cyc = [c for r in rs for c in r["cycles"]]
-        ex = [c["executed"] for c in cyc]
-        md.append(
-            f"| {list(w)} | {len(rs)} | {np.mean([e['load']['M_kg'] for e in ex]) / 1e3:.2f} | "
-            f"{np.mean([e['load']['T_s'] for e in ex]):.1f} | "
-            f"{np.mean([e['vturn1']['T_s'] + e['vturn2']['T_s'] for e in ex]):.1f} | "
-            f"{np.mean([sum(e[k]['W_J'] for k in e) for e in ex]) / 1e6:.3f} | "
-            f"{np.mean([c['dig_pose']['x_m'] for c in cyc]):.2f} |\n")
+          "Executed figures. w weighs P = [M0/M, T/T0, W/W0]: a larger w₂ penalises "
+          "time, a larger w₃ energy.\n\n",
+          "| search | w | piles | mean M per cycle [t] | mean load T [s] | mean V-turn T [s] | "
+          "mean total W per cycle [MJ] | mean dig x [m] |\n", "|---|---|---|---|---|---|---|---|\n"]
+    for (strategy, depth, n, closed), groups in sorted(swept.items()):
+        name = f"{strategy} d={depth}, N={n}, {'closed' if closed else 'open'} loop"
+        for w, rs in sorted(groups.items()):
+            cyc = [c for r in rs for c in r["cycles"]]
+            ex = [c["executed"] for c in cyc]
+            md.append(
+                f"| {name} | {list(w)} | {len(rs)} | "
+                f"{np.mean([e['load']['M_kg'] for e in ex]) / 1e3:.2f} | "
+                f"{np.mean([e['load']['T_s'] for e in ex]):.1f} | "
+                f"{np.mean([e['vturn1']['T_s'] + e['vturn2']['T_s'] for e in ex]):.1f} | "
+                f"{np.mean([sum(e[k]['W_J'] for k in e) for e in ex]) / 1e6:.3f} | "
+                f"{np.mean([c['dig_pose']['x_m'] for c in cyc]):.2f} |\n")
     return md + ["\n"]
 
 
@@ -292,7 +314,13 @@ def _wall_clock(folder, recs) -> list[str]:
     req = sum(r["predictions"]["requested"] for r in recs)
     comp = sum(r["predictions"]["computed"] for r in recs)
     paper = req * PAPER_MS_PER_PREDICTION / 1e3
+    machines = {json.dumps(j["machine"], sort_keys=True) for j in jobs if "machine" in j}
+    where = "; ".join(
+        f"{m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB, Python {m['python']}"
+        for m in map(json.loads, sorted(machines))) or "not recorded"
+    workers = sorted({len(j.get("workers", [])) for j in jobs})
     return ["## Wall-clock\n\n",
+            f"Machine: {where}; Ray workers: {', '.join(map(str, workers))}.\n\n"
             f"Wall-clock of the job(s), start to results written (sum over {len(jobs)}): "
             f"{wall:.1f} s for {req} "
             f"requested predictions ({comp} computed). At the paper's {PAPER_MS_PER_PREDICTION} "

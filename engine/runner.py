@@ -84,9 +84,32 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
     summary = {"job": job.name, "searches": list(records), "wall_clock_s": wall,
                "rounds": coord.rounds, "cache": cache.stats.as_dict(),
                "workers": [] if pool is None else pool.info(),
+               "machine": machine_info(),
                "total_wall_clock_s": time.perf_counter() - t_start}
     write_json(out / "job.json", summary)
     return records
+
+
+def machine_info() -> dict:
+    """Where the driver ran: what a reader needs to compare wall-clocks."""
+    import os
+    import platform
+
+    cpu = ""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
+    except (ValueError, OSError, AttributeError):
+        mem = float("nan")
+    return {"cpu": cpu or platform.processor() or platform.machine(),
+            "cores": os.cpu_count(), "memory_gib": round(mem, 1),
+            "python": platform.python_version(), "system": platform.system()}
 
 
 def _search(spec, hf, vturn, on_cycle):

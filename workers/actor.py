@@ -33,6 +33,29 @@ def _pin(index: int) -> int | None:
     return core
 
 
+def _release_memory() -> None:
+    """Hand freed heap back to the OS (glibc only; a no-op elsewhere).
+
+    A batch's Φ/ψ activations and fetched piles are freed after each call, but
+    glibc keeps the pages in its per-thread arenas: without this a worker's
+    resident memory only ever grows to its largest batch's high-water mark.
+    """
+    global _LIBC
+    if _LIBC is None:
+        try:
+            import ctypes
+
+            _LIBC = ctypes.CDLL("libc.so.6")
+            _LIBC.malloc_trim  # noqa: B018 - raises AttributeError where it is missing
+        except (OSError, AttributeError):
+            _LIBC = False
+    if _LIBC:
+        _LIBC.malloc_trim(0)
+
+
+_LIBC = None
+
+
 @ray.remote(**_ACTOR_OPTIONS)
 class EvaluationWorker:
     """Holds a world model and a V-turn table; answers evaluate/expand batches."""
@@ -61,6 +84,8 @@ class EvaluationWorker:
         self.busy_s += time.perf_counter() - t0
         self.calls += 1
         self.rows += sum(len(r) for r in out)
+        del states
+        _release_memory()
         return out
 
     def expand(self, state_refs: list, poses, a_load) -> list:
@@ -71,7 +96,10 @@ class EvaluationWorker:
         out = evaluation.expand_states(self.model, states, poses, a_load)
         self.busy_s += time.perf_counter() - t0
         self.calls += 1
-        return [evaluation.diff_patch(p.z, h.z) for p, h in zip(states, out, strict=True)]
+        patches = [evaluation.diff_patch(p.z, h.z) for p, h in zip(states, out, strict=True)]
+        del states, out
+        _release_memory()
+        return patches
 
     def info(self) -> dict:
         ctx = ray.get_runtime_context()

@@ -28,6 +28,7 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
         # At least every core: a later pool in this process may want more workers than
         # the first one did, and actors beyond the CPU count would wait forever.
         ray.init(address="local", num_cpus=max(workers or 0, os.cpu_count() or 1),
+                 object_store_memory=_object_store_bytes(),
                  include_dashboard=False, log_to_driver=False, logging_level="ERROR")
         return
     _check_reachable(address)
@@ -35,6 +36,25 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
         ray.init(address=address, log_to_driver=False, logging_level="ERROR")
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise InputError(f"cannot reach a Ray cluster at {address!r}: {exc}") from None
+
+
+def _object_store_bytes() -> int:
+    """The embedded Ray's object store: 1 GiB unless ``WLPLAN_OBJECT_STORE_MB`` says.
+
+    Ray's default (30 % of RAM) lets the store's shared pages, once touched, stay
+    resident in every process that mapped them: a 10-pile depth sweep's peak PSS
+    was 4.1 GB with it. The pool only ever holds two rounds of pile states (a
+    few hundred MB for dozens of searches); beyond the cap Ray spills to disk.
+    """
+    mb = os.environ.get("WLPLAN_OBJECT_STORE_MB", "1024")
+    try:
+        value = int(mb)
+    except ValueError:
+        raise InputError(f"WLPLAN_OBJECT_STORE_MB must be a whole number of MB, got {mb!r}") \
+            from None
+    if value < 100:
+        raise InputError(f"WLPLAN_OBJECT_STORE_MB must be at least 100, got {value}")
+    return value << 20
 
 
 def _check_reachable(address: str, timeout: float = 3.0) -> None:
