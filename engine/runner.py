@@ -106,9 +106,9 @@ def machine_info() -> dict:
     try:
         mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     except (ValueError, OSError, AttributeError):
-        mem = float("nan")
+        mem = None  # JSON has no NaN
     return {"cpu": cpu or platform.processor() or platform.machine(),
-            "cores": os.cpu_count(), "memory_gib": round(mem, 1),
+            "cores": os.cpu_count(), "memory_gib": None if mem is None else round(mem, 1),
             "python": platform.python_version(), "system": platform.system()}
 
 
