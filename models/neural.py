@@ -1,9 +1,10 @@
 """The neural world model behind the :class:`~models.world_model.WorldModel` interface (§4.1).
 
-``expand`` is Φ of Eq. (5): ``cutout`` → φ → ``replace``, then a repose
-correction of the written-back area (the networks do not know that gravel
-cannot stand steeper than 32°, and open-loop rollouts would otherwise pile up
-small over-steep errors). ``predict_loads`` is ψ of Eq. (6), ``plan_loads``
+``expand`` is Φ of Eq. (5): ``cutout`` → φ → the Φ–ψ mass balance
+(:mod:`models.mass_balance`: the cut is rescaled so the window loses ψ's
+M / ρ) → ``replace``, then a repose correction of the written-back area (the
+networks do not know that gravel cannot stand steeper than 32°, and open-loop
+rollouts would otherwise pile up small over-steep errors). ``predict_loads`` is ψ of Eq. (6), ``plan_loads``
 adds the optimal action of Eq. (10).
 
 Candidates of one search state share a pile object; windows and ψ codes are
@@ -20,6 +21,8 @@ import numpy as np
 import torch
 
 from models.heightfield import Heightfield
+from models.machine import SOIL_DENSITY
+from models.mass_balance import balance_removal
 from models.optimal_action import ETA, optimal_action
 from models.repose import relax
 from models.scenario import NORMALISATION, WEIGHTS, Normalisation
@@ -29,6 +32,7 @@ from models.world_model import LoadPrediction, check_batch
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights
 REPOSE_MARGIN = 0.5  # m around the Φ window that the repose correction may change
+MASS_BALANCE = "psi-mass-1"  # how expand ties φ's cut to ψ's M (part of the identity)
 
 
 class NeuralWorldModel:
@@ -47,7 +51,8 @@ class NeuralWorldModel:
         digest = hashlib.sha256()
         for name in (CONFIG_FILE, PHI_FILE, PSI_FILE):
             digest.update((folder / name).read_bytes())
-        digest.update(repr(("eta", eta, "repose_margin", REPOSE_MARGIN)).encode())
+        digest.update(repr(("eta", eta, "repose_margin", REPOSE_MARGIN,
+                            "mass_balance", MASS_BALANCE)).encode())
         return cls(phi, psi, identity="neural-" + digest.hexdigest()[:16], eta=eta)
 
     @property
@@ -78,7 +83,8 @@ class NeuralWorldModel:
         h = np.stack([cutout(hf, p, PHI_WINDOW) for hf, p in zip(piles, poses, strict=True)])
         with torch.no_grad():
             new = self.phi(torch.from_numpy(h), torch.from_numpy(a_load).float())
-        new = new.clamp_min(0.0).numpy()
+        removed = self.predict_loads(piles, poses, a_load).mass / SOIL_DENSITY
+        new = balance_removal(h, new.clamp_min(0.0).numpy(), removed, cell=PHI_WINDOW.cell)
         return [_write_back(hf, p, w) for hf, p, w in zip(piles, poses, new, strict=True)]
 
 

@@ -20,6 +20,8 @@ import numpy as np
 import torch
 
 from models.errors import InputError
+from models.machine import SOIL_DENSITY
+from models.mass_balance import balance_removal
 from models.networks import Phi, PhiConfig, Psi, PsiConfig, config_dict, n_params
 from models.window import PHI_WINDOW
 
@@ -205,31 +207,48 @@ def _jsonable(x):
 
 
 @torch.no_grad()
-def accuracy(phi: Phi, psi: Psi, d: dict, *, density: float = 1727.0) -> dict:
-    """Test-set figures of the model card from sample arrays ``d`` (dataset FIELDS)."""
+def accuracy(phi: Phi, psi: Psi, d: dict, *, density: float = SOIL_DENSITY) -> dict:
+    """Test-set figures of the model card from sample arrays ``d`` (dataset FIELDS).
+
+    Φ's figures are those of Φ as the world model applies it: φ, then the Φ–ψ
+    mass balance (models.mass_balance) with ψ's M at the same action. The
+    ``phi_raw_*`` figures are φ alone, and ``phi_psi_mass_gap`` compares φ
+    alone with ψ (after the balance they agree by construction).
+    """
     h_psi, h_phi = torch.from_numpy(d["h_psi"]), torch.from_numpy(d["h_phi"])
     a = torch.from_numpy(np.asarray(d["a_load"], np.float32))
     mtw = np.concatenate([psi(h_psi[i:i + 512], a[i:i + 512]).double().numpy()
                           for i in range(0, len(a), 512)]).reshape(-1, 3)
-    after = np.concatenate([phi(h_phi[i:i + 256], a[i:i + 256]).clamp_min(0).numpy()
-                            for i in range(0, len(a), 256)]).reshape(-1, *h_phi.shape[1:])
+    raw = np.concatenate([phi(h_phi[i:i + 256], a[i:i + 256]).clamp_min(0).numpy()
+                          for i in range(0, len(a), 256)]).reshape(-1, *h_phi.shape[1:])
     true_after, before = d["h_phi_after"], d["h_phi"]
+    after = balance_removal(before, raw, mtw[:, 0] / density, cell=PHI_WINDOW.cell)
     area = PHI_WINDOW.cell**2
-    vol_true, vol_pred = true_after.sum((1, 2)) * area, after.sum((1, 2)) * area
+    vol_true = true_after.sum((1, 2)) * area
     rem_true = (before - true_after).sum((1, 2)) * area
-    rem_pred = (before - after).sum((1, 2)) * area
-    dz_true, dz_pred = true_after - before, after - before
+    dz_true = true_after - before
     moved = np.abs(dz_true) > 0.01
     rel = relative_error(mtw, d["mtw"])
+
+    def phi_figures(pred, prefix):
+        rem_pred = (before - pred).sum((1, 2)) * area
+        dz_pred = pred - before
+        return {
+            f"{prefix}rel_error_window_volume": float(relative_error(pred.sum((1, 2)) * area,
+                                                                     vol_true)),
+            f"{prefix}rel_error_removed_volume": float(relative_error(rem_pred, rem_true)),
+            f"{prefix}cell_mae_m": float(np.abs(dz_pred - dz_true).mean()),
+            f"{prefix}cell_mae_changed_m": float(np.abs(dz_pred - dz_true)[moved].mean()),
+        }
+
+    rem_raw = (before - raw).sum((1, 2)) * area
     return {
         "n": int(len(a)),
         "psi_rel_error": {"M": float(rel[0]), "T": float(rel[1]), "W": float(rel[2])},
-        "phi_rel_error_window_volume": float(relative_error(vol_pred, vol_true)),
-        "phi_rel_error_removed_volume": float(relative_error(rem_pred, rem_true)),
-        "phi_cell_mae_m": float(np.abs(dz_pred - dz_true).mean()),
-        "phi_cell_mae_changed_m": float(np.abs(dz_pred - dz_true)[moved].mean()),
+        **phi_figures(after, "phi_"),
         "phi_cell_mean_abs_change_m": float(np.abs(dz_true).mean()),
-        "phi_psi_mass_gap": float(relative_error(rem_pred * density, mtw[:, 0])),
+        **phi_figures(raw, "phi_raw_"),
+        "phi_psi_mass_gap": float(relative_error(rem_raw * density, mtw[:, 0])),
     }
 
 

@@ -23,6 +23,9 @@ def register(sub) -> None:
     p.add_argument("--rollout", type=int, default=15, metavar="STEPS",
                    help="open-loop Φ rollout length from a fresh pile (0: none)")
     p.add_argument("--weights", type=Path, default=None, help="weights folder (default: shipped)")
+    p.add_argument("--test-data", type=Path, default=None, metavar="DATA.zarr",
+                   help="also the accuracy on the held-out test piles of this dataset "
+                        "(the split the weights' world_model.json records)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -34,9 +37,12 @@ def run(args) -> int:
     if args.samples < 1 or args.per_pile < 1 or args.rollout < 0 or args.seed < 0:
         raise InputError("--samples and --per-pile must be >= 1, --rollout and --seed >= 0")
     model = NeuralWorldModel.load(args.weights)
+    test = _test_split(args.test_data, args.weights) if args.test_data else None
     samples, states = _fresh(args.samples, args.seed, args.per_pile)
     out = {"weights": model.identity, "seed": args.seed, "samples": args.samples,
            "accuracy": _accuracy(model, samples), "optimal_action": _action_check(model, states)}
+    if test is not None:
+        out["test_accuracy"] = _accuracy(model, test)
     if args.rollout:
         out["rollout"] = rollout(model, EVAL_PILE_BASE + 1000 * args.seed + 999,
                                  steps=args.rollout, rng_seed=args.seed)
@@ -68,6 +74,27 @@ def _fresh(n: int, seed: int, per_pile: int):
                 d[name].append(v)
             states.append((hf, pose))
     return {k: np.asarray(v, dtype=FIELDS[k][1]) for k, v in d.items()}, states
+
+
+def _test_split(data: Path, weights) -> dict:
+    """Samples of data on the test piles recorded in the weights' training report."""
+    import numpy as np
+
+    from models.dataset import load
+    from models.errors import InputError
+    from models.neural import WEIGHTS_DIR
+    from models.training import CONFIG_FILE
+
+    cfg = json.loads((Path(weights or WEIGHTS_DIR) / CONFIG_FILE).read_text())
+    try:
+        piles = cfg["report"]["piles"]["test"]
+    except (KeyError, TypeError):
+        raise InputError(f"{CONFIG_FILE} of these weights records no test split") from None
+    d = load(data)
+    keep = np.isin(d["pile"], piles)
+    if not keep.any():
+        raise InputError(f"{data} holds none of the weights' {len(piles)} test piles")
+    return {k: v[keep] for k, v in d.items()}
 
 
 def _accuracy(model, samples) -> dict:
@@ -140,15 +167,12 @@ def rollout(model, pile_seed: int, *, steps: int, rng_seed: int) -> dict:
 
 
 def _print(out: dict) -> None:
-    acc, act = out["accuracy"], out["optimal_action"]
-    e = acc["psi_rel_error"]
-    print(f"world model {out['weights']} on {acc['n']} fresh loadings (seed {out['seed']})")
-    print(f"psi relative error   M {e['M']:.2%}   T {e['T']:.2%}   W {e['W']:.2%}")
-    print(f"phi relative error   window volume {acc['phi_rel_error_window_volume']:.2%}   "
-          f"removed volume {acc['phi_rel_error_removed_volume']:.2%}")
-    print(f"phi height change    cell MAE {acc['phi_cell_mae_m'] * 100:.2f} cm "
-          f"({acc['phi_cell_mae_changed_m'] * 100:.2f} cm on changed cells; "
-          f"mean |change| {acc['phi_cell_mean_abs_change_m'] * 100:.2f} cm)")
+    act = out["optimal_action"]
+    print(f"world model {out['weights']}")
+    for key, what in (("test_accuracy", "held-out test loadings"),
+                      ("accuracy", f"fresh loadings (seed {out['seed']})")):
+        if key in out:
+            _print_accuracy(out[key], what)
     print(f"optimal action       beats [1, 0, 0.5, 0.5] in the simulator on "
           f"{act['beats_initial']:.0%} of {act['n']} poses "
           f"(w'P {act['mean_cost_optimal']:.3f} vs {act['mean_cost_initial']:.3f})")
@@ -158,3 +182,15 @@ def _print(out: dict) -> None:
         for i, r in enumerate(ro["steps"], 1):
             print(f"  {i:4d}  {r['mae_cm']:6.2f}  {r['removed_sim_m3']:7.2f} / "
                   f"{r['removed_model_m3']:7.2f}  {r['slope_excess']:+.3f}")
+
+
+def _print_accuracy(acc: dict, what: str) -> None:
+    e = acc["psi_rel_error"]
+    print(f"on {acc['n']} {what}:")
+    print(f"  psi relative error   M {e['M']:.2%}   T {e['T']:.2%}   W {e['W']:.2%}")
+    print(f"  phi relative error   window volume {acc['phi_rel_error_window_volume']:.2%}   "
+          f"removed volume {acc['phi_rel_error_removed_volume']:.2%} "
+          f"(phi alone, before the mass balance: {acc['phi_raw_rel_error_removed_volume']:.2%})")
+    print(f"  phi height change    cell MAE {acc['phi_cell_mae_m'] * 100:.2f} cm "
+          f"({acc['phi_cell_mae_changed_m'] * 100:.2f} cm on changed cells; "
+          f"mean |change| {acc['phi_cell_mean_abs_change_m'] * 100:.2f} cm)")

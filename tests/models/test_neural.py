@@ -54,6 +54,22 @@ def test_expand_stays_at_repose_and_changes_only_near_the_dig(model, pile):
     assert 0.5 < pile.volume() - new.volume() < 4.5  # about one bucket (≤ 3 m³ heaped)
 
 
+def test_expand_removes_the_soil_psi_loads(model, pile):
+    # Φ–ψ mass balance: the window loses ψ's M / ρ (up to the bounded rescale)
+    from models.machine import SOIL_DENSITY
+    from models.window import PHI_WINDOW, cutout
+
+    poses = listup(pile)[:6]
+    a = np.tile([0.6, 0.3, 0.5, 0.7], (len(poses), 1))
+    mass = model.predict_loads([pile] * len(poses), poses, a).mass
+    new = model.expand([pile] * len(poses), poses, a)
+    area = PHI_WINDOW.cell**2
+    for hf, p, m in zip(new, poses, mass, strict=True):
+        # the repose pass after the balance may move a little soil across the window's edge
+        removed = (cutout(pile, p, PHI_WINDOW).sum() - cutout(hf, p, PHI_WINDOW).sum()) * area
+        assert removed == pytest.approx(m / SOIL_DENSITY, rel=0.05)
+
+
 @pytest.mark.parametrize("call", ["plan", "predict", "expand"])
 def test_bad_input_is_an_input_error(model, pile, call):
     poses = listup(pile)[:2]
