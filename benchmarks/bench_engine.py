@@ -113,7 +113,8 @@ def _engine(job_dict, model, workers: int, out: Path) -> dict:
         ray.shutdown()
     t0 = time.perf_counter()
     with _PeakMemory() as mem:
-        recs = run_job(parse_job(job_dict), out, workers=workers, model=model, progress=False)
+        recs = run_job(parse_job(job_dict), out, workers=workers, model=model, progress=False,
+                       reuse=False)  # each configuration computes its own searches
     wall = time.perf_counter() - t0
     summary = json.loads((out / "job.json").read_text())
     req = sum(r["predictions"]["requested"] for r in recs.values())

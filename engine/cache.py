@@ -29,6 +29,7 @@ from engine.search import Candidates, Settings
 log = logging.getLogger(__name__)
 
 CACHE_FORMAT = "wlplan-cache-1"
+_DECODED_BYTES = 64 << 20  # decoded evals segments kept for reads (see StateCache._rows)
 
 
 def state_hash(hf) -> str:
@@ -103,6 +104,8 @@ class StateCache:
         self.stats = CacheStats()
         self._root = None
         self._open: dict[str, object] = {}  # segment -> open Zarr array (see _segment)
+        self._decoded: OrderedDict[str, np.ndarray] = OrderedDict()  # see _rows
+        self._decoded_size = 0
         self._executor = None  # one background writer thread, made on first use
         self._writer = None  # its pending write, if any
         if self.path is not None:
@@ -205,11 +208,10 @@ class StateCache:
 
     def _read(self, group: str, key: str, entry: dict):
         try:
-            arr = self._segment(group, entry["s"])
             if group == "children":
-                data = np.asarray(arr[entry["a"]])
+                data = np.asarray(self._segment(group, entry["s"])[entry["a"]])
             else:
-                data = np.asarray(arr[entry["a"] : entry["b"]])
+                data = self._rows(entry["s"])[entry["a"] : entry["b"]]
             ok = entry["h"] == _digest(data)
             why = "checksum mismatch"
         except Exception as exc:  # a damaged entry can fail in many ways; none is usable
@@ -233,6 +235,23 @@ class StateCache:
                 self._open.pop(next(iter(self._open)))
             self._open[key] = arr
         return arr
+
+    def _rows(self, name: str) -> np.ndarray:
+        """The decoded rows of an evals segment. A segment is one chunk (one round's
+        evaluations), and a rerun reads its entries one by one: decoding the chunk
+        once, not once per entry, made a rerun of the 260-search study many times
+        faster. Kept in a small LRU of their own (bytes-capped)."""
+        rows = self._decoded.get(name)
+        if rows is None:
+            rows = np.asarray(self._segment("evals", name)[...])
+            self._decoded[name] = rows
+            self._decoded_size += rows.nbytes
+            while self._decoded_size > _DECODED_BYTES and len(self._decoded) > 1:
+                _, old = self._decoded.popitem(last=False)
+                self._decoded_size -= old.nbytes
+        else:
+            self._decoded.move_to_end(name)
+        return rows
 
     def _put(self, group: str, key: str, data: np.ndarray, attrs: dict) -> None:
         data = np.ascontiguousarray(data)

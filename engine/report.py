@@ -310,7 +310,9 @@ def _weights(recs) -> list[str]:
 
 def _wall_clock(folder, recs) -> list[str]:
     jobs = [json.loads(p.read_text()) for p in Path(folder).rglob("job.json")]
-    wall = sum(j.get("total_wall_clock_s", j["wall_clock_s"]) for j in jobs)
+    # a rerun that reused finished searches keeps the runs that computed them
+    runs = [r for j in jobs for r in (*j.get("previous_runs", []), j)]
+    wall = sum(r.get("total_wall_clock_s", r["wall_clock_s"]) for r in runs)
     req = sum(r["predictions"]["requested"] for r in recs)
     comp = sum(r["predictions"]["computed"] for r in recs)
     paper = req * PAPER_MS_PER_PREDICTION / 1e3
@@ -321,7 +323,8 @@ def _wall_clock(folder, recs) -> list[str]:
     workers = sorted({len(j.get("workers", [])) for j in jobs})
     return ["## Wall-clock\n\n",
             f"Machine: {where}; Ray workers: {', '.join(map(str, workers))}.\n\n"
-            f"Wall-clock of the job(s), start to results written (sum over {len(jobs)}): "
+            f"Wall-clock of the job(s), start to results written (sum over {len(runs)} "
+            f"run(s) of {len(jobs)} job(s)): "
             f"{wall:.1f} s for {req} "
             f"requested predictions ({comp} computed). At the paper's {PAPER_MS_PER_PREDICTION} "
             f"ms per prediction, serial, the same requests would take {paper:.0f} s "

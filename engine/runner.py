@@ -2,16 +2,25 @@
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
 import time
 from pathlib import Path
 
-from engine.cache import StateCache
+from engine.cache import StateCache, state_hash
 from engine.coordinator import Coordinator, LocalBackend, RayBackend
 from engine.execute import closed_loop, replay
 from engine.job import Job
 from engine.results import record, write_heightfields, write_json, write_search_outputs
 from engine.scenario import vturn_table_for
 from engine.search import plan
+
+log = logging.getLogger(__name__)
+
+# Bump when a change to the search, execution or record would make a stored result
+# differ from what this code computes: finished searches are then run again.
+SEARCH_VERSION = "search-1"
 
 
 def load_model(name: str):
@@ -34,9 +43,16 @@ def load_model(name: str):
 
 
 def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | None = None,
-            cache_path: Path | None = None, progress: bool = True, model=None) -> dict:
+            cache_path: Path | None = None, progress: bool = True, model=None,
+            reuse: bool = True) -> dict:
     """Run every search of ``job``; returns {label: result record}. Nothing is written
-    before every pile, receiver and region has been checked."""
+    before every pile, receiver and region has been checked.
+
+    With ``reuse``, a search whose ``OUT/<label>/results.json`` holds a finished result
+    of the same search (same pile state, scenario, strategy, depth, world model and
+    V-turn table: its ``search_key``) is not run again; its record is read back. The
+    rest run as one job graph against the state cache as usual.
+    """
     t_start = time.perf_counter()
     out = Path(out)
     piles = {}
@@ -48,6 +64,14 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     first = job.searches[0].scenario
     model = model if model is not None else load_model(job.model)
     vturn = vturn_table_for(first, out / "vturn_cache", progress=progress)
+    keys = {s.label: search_key(s, piles[s.scenario.pile], model.identity, vturn.param_hash,
+                                plots=job.plots)
+            for s in job.searches}
+    reused = {} if not reuse else {
+        s.label: rec for s in job.searches
+        if (rec := _finished(out, s, keys[s.label], plots=job.plots)) is not None}
+    if len(reused) == len(job.searches) and address is None:  # nothing to run: no Ray
+        workers = 0
     if workers == 0:
         backend, pool = LocalBackend(model, vturn), None
     else:  # before anything is written: an unreachable cluster leaves no trace
@@ -58,36 +82,97 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     out.mkdir(parents=True, exist_ok=True)
     cache = StateCache(cache_path if cache_path is not None else out / "cache.zarr")
     try:
-        return _drive(job, out, piles, model, vturn, backend, pool, cache, progress, t_start)
+        return _drive(job, out, piles, model, vturn, backend, pool, cache, progress, t_start,
+                      keys, reused)
     finally:
         if pool is not None:
             pool.shutdown()
 
 
 def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
-           t_start: float) -> dict:
+           t_start: float, keys: dict, reused: dict) -> dict:
     from tqdm import tqdm
 
     coord = Coordinator(backend, model_id=model.identity, vturn_id=vturn.param_hash, cache=cache)
+    todo = [s for s in job.searches if s.label not in reused]
     total = sum(s.scenario.horizon for s in job.searches)
+    done_before = sum(s.scenario.horizon for s in job.searches if s.label in reused)
     t0 = time.perf_counter()
-    with tqdm(total=total, desc=f"job {job.name}", unit="cycle", disable=not progress) as bar:
+    with tqdm(total=total, initial=done_before, desc=f"job {job.name}", unit="cycle",
+              disable=not progress) as bar:
         gens = {s.label: _search(s, piles[s.scenario.pile], vturn, lambda n: bar.update(1))
-                for s in job.searches}
-        done = coord.run(gens)
+                for s in todo}
+        done = coord.run(gens) if gens else {}
     wall = time.perf_counter() - t0
     records = {}
     for spec in job.searches:
+        if spec.label in reused:
+            records[spec.label] = reused[spec.label]
+            continue
         result, counters = done[spec.label]
         records[spec.label] = _finish(spec, piles[spec.scenario.pile], result, counters, vturn,
-                                      model, out, job, wall)
+                                      model, out, job, wall, keys[spec.label])
+    fresh = [records[s.label] for s in todo]
     summary = {"job": job.name, "searches": list(records), "wall_clock_s": wall,
+               "reused_searches": len(reused),
+               "computed_this_run": {
+                   "predictions": sum(r["predictions"]["computed"] for r in fresh),
+                   "expansions": sum(r["expansions"]["computed"] for r in fresh)},
                "rounds": coord.rounds, "cache": cache.stats.as_dict(),
                "workers": [] if pool is None else pool.info(),
                "machine": machine_info(),
                "total_wall_clock_s": time.perf_counter() - t_start}
+    if reused:  # the reused results were computed by earlier runs: keep their record
+        summary["previous_runs"] = _previous_runs(out / "job.json")
     write_json(out / "job.json", summary)
     return records
+
+
+def search_key(spec, hf, model_id: str, vturn_id: str, *, plots: bool) -> str:
+    """SHA-256 of everything a search's stored result depends on."""
+    what = {"version": SEARCH_VERSION, "label": spec.label, "scenario": spec.scenario.as_dict(),
+            "pile_state": state_hash(hf), "strategy": spec.strategy, "depth": spec.depth,
+            "closed_loop": spec.closed_loop, "save_piles": spec.save_piles, "plots": plots,
+            "model": model_id, "vturn": vturn_id}
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
+    """The stored record of this exact search if it finished in ``out``, else None.
+
+    results.json is written last (atomically), after the search's piles and plots,
+    so a record with the right key means the search's outputs are complete. A
+    damaged one is reported and the search runs again.
+    """
+    folder = out / spec.label
+    path = folder / "results.json"
+    if not path.exists():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+        ok = (isinstance(rec, dict) and rec.get("search_key") == key
+              and len(rec["cycles"]) == spec.scenario.horizon)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        log.warning("%s is unreadable (%s); running the search again", path, exc)
+        return None
+    if not ok:
+        return None  # another search's result (the job, model or table changed)
+    wanted = ([folder / "piles.zarr"] if spec.save_piles or plots else []) + (
+        [folder / n for n in ("pile_after_5.png", "cycles.png", "dig_sequence.png")]
+        if plots else [])
+    return rec if all(p.exists() for p in wanted) else None
+
+
+def _previous_runs(path: Path) -> list[dict]:
+    """The runs recorded in an earlier job.json, oldest first (an unreadable one: none)."""
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return []
+    if not isinstance(old, dict):
+        return []
+    earlier = old.pop("previous_runs", [])
+    return [*(earlier if isinstance(earlier, list) else []), old]
 
 
 def machine_info() -> dict:
@@ -120,7 +205,8 @@ def _search(spec, hf, vturn, on_cycle):
     return plan(hf, **kw)
 
 
-def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall: float) -> dict:
+def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall: float,
+            key: str) -> dict:
     if spec.closed_loop:
         result, executed = result
     else:
@@ -130,6 +216,7 @@ def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall:
                  counters=counters.as_dict(), wall_s=wall)
     rec["world_model"] = model.identity
     rec["label"] = spec.label
+    rec["search_key"] = key  # lets a rerun reuse this result (run_job, reuse=True)
     rec["wall_clock_s_job"] = wall  # searches share one job graph: this is the job's time
     folder = out / spec.label
     if spec.save_piles:

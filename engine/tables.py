@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 
 def table2_rows(rec: dict) -> list[tuple]:
     """(label, kind, load M t, T s, W MJ, V-turn T s, W MJ, total T s, W MJ, objective)."""
@@ -34,6 +37,17 @@ def print_job_summary(records: dict, out) -> None:
     print_table2(recs)
     req = sum(r["predictions"]["requested"] for r in recs)
     comp = sum(r["predictions"]["computed"] for r in recs)
+    try:
+        run = json.loads((Path(out) / "job.json").read_text())
+    except (OSError, ValueError):
+        run = {}
+    reused = run.get("reused_searches", 0)
+    if reused:
+        now = run.get("computed_this_run", {}).get("predictions", 0)
+        print(f"{len(recs)} searches, {reused} of them finished earlier and reused from {out}; "
+              f"predictions requested {req}, computed {comp} (this run: {now}); "
+              f"this run's job wall-clock {run.get('wall_clock_s', 0.0):.1f} s")
+        return
     wall = recs[0]["wall_clock_s_job"]
     print(f"{len(recs)} searches; predictions requested {req}, computed {comp}; "
           f"job wall-clock {wall:.1f} s; results in {out}")

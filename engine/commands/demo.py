@@ -28,6 +28,9 @@ def register(sub) -> None:
                    help="Ray worker actors (default: one per CPU; 0 = in this process)")
     p.add_argument("--model", choices=("neural", "oracle"), default="neural",
                    help="world model (oracle = the simulator itself: exact but slow)")
+    p.add_argument("--fresh", action="store_true",
+                   help="run every search again, even one whose finished result is in the "
+                        "results folder (the state cache still serves what it holds)")
     p.set_defaults(func=run)
 
 
@@ -40,7 +43,7 @@ def run(args) -> int:
     spec["sweep"] = [dict(REFERENCE_JOB["sweep"][0], piles=[args.seed],
                           depths=[min(4, args.cycles)])]
     job = parse_job(spec, name="reference")
-    records = run_job(job, args.out, workers=args.workers)
+    records = run_job(job, args.out, workers=args.workers, reuse=not args.fresh)
     print(f"reference scenario, pile {args.seed}, N = {args.cycles} "
           f"(paper Table 2: greedy 64.4 t; 197 s / 6.2 MJ loading, 421 s / 9.3 MJ V-turns, "
           f"694 s / 15.5 MJ total)")

@@ -17,6 +17,9 @@ def register(sub) -> None:
     p.add_argument("--cache", type=Path, default=None,
                    help="Zarr state cache (default OUT/cache.zarr); share it across jobs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--fresh", action="store_true",
+                   help="run every search again, even one whose finished result is in the "
+                        "results folder (the state cache still serves what it holds)")
     p.set_defaults(func=run)
 
 
@@ -33,6 +36,6 @@ def run(args) -> int:
     if address is None and os.environ.get("RAY_ADDRESS"):
         address = "auto"  # inside `ray job submit` / a RayJob: use that cluster
     records = run_job(job, args.out, workers=args.workers, address=address,
-                      cache_path=args.cache, progress=not args.quiet)
+                      cache_path=args.cache, progress=not args.quiet, reuse=not args.fresh)
     print_job_summary(records, args.out)
     return 0

@@ -77,6 +77,14 @@ def test_demo_runs_the_reference_scenario_as_one_job(tmp_path):
     recs = sorted((tmp_path / "demo").glob("seed-0/N1/*/results.json"))
     assert len(recs) == 4
     assert (tmp_path / "demo" / "job.json").exists()
+    again = wlplan("demo", "--out", str(tmp_path / "demo"), "--cycles", "1", "--model",
+                   "oracle", "--workers", "0")
+    assert again.returncode == 0 and "4 of them finished earlier and reused" in again.stdout
+    table = [line for line in r.stdout.splitlines() if "predicted" in line or "executed" in line]
+    assert table and all(line in again.stdout for line in table)
+    fresh = wlplan("demo", "--out", str(tmp_path / "demo"), "--cycles", "1", "--model",
+                   "oracle", "--workers", "0", "--fresh")
+    assert fresh.returncode == 0 and "reused" not in fresh.stdout
 
 
 def test_simulator_benchmark_runs(tmp_path):

@@ -87,12 +87,48 @@ def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
 
 
 def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
-    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
-    again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    first = run_job(parse_job(JOB), tmp_path / "a", workers=0, model=MODEL, progress=False)
+    # a new results folder on the first run's cache: every search is replayed from it
+    again = run_job(parse_job(JOB), tmp_path / "b", workers=0, model=MODEL, progress=False,
+                    cache_path=tmp_path / "a" / "cache.zarr")
     assert all(r["predictions"]["computed"] == 0 for r in again.values())
     assert all(r["expansions"]["computed"] == 0 for r in again.values())
     for label in first:
         assert first[label]["cycles"] == again[label]["cycles"]
+    assert json.loads((tmp_path / "b" / "job.json").read_text())["reused_searches"] == 0
+
+
+def test_rerun_in_place_reuses_finished_searches(tmp_path, serial):
+    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    job1 = json.loads((tmp_path / "job.json").read_text())
+    again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    assert again == json.loads(json.dumps(first))  # read back from results.json, not replayed
+    job2 = json.loads((tmp_path / "job.json").read_text())
+    assert job2["reused_searches"] == len(first) and job2["rounds"] == 0
+    assert job2["computed_this_run"] == {"predictions": 0, "expansions": 0}
+    assert job2["cache"]["misses"] == job2["cache"]["hits_memory"] == 0
+    assert job2["previous_runs"][0]["wall_clock_s"] == job1["wall_clock_s"]
+    # --fresh replays them, from the cache
+    fresh = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False,
+                    reuse=False)
+    assert_same_plans(fresh, serial)
+    assert all(r["predictions"]["computed"] == 0 for r in fresh.values())
+    assert "previous_runs" not in json.loads((tmp_path / "job.json").read_text())
+
+
+def test_rerun_runs_again_what_changed_or_is_damaged(tmp_path, serial):
+    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    damaged, gone = sorted(first)[:2]
+    (tmp_path / damaged / "results.json").write_text('{"cycles": [')
+    (tmp_path / gone / "piles.zarr").rename(tmp_path / "moved.zarr")
+    again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    assert json.loads((tmp_path / "job.json").read_text())["reused_searches"] == len(first) - 2
+    assert_same_plans(again, serial)
+    assert json.loads((tmp_path / damaged / "results.json").read_text())["cycles"]
+    # another world model: same labels, other searches; nothing is reused
+    other = OracleWorldModel(actions=MODEL.actions[:1])
+    run_job(parse_job(JOB), tmp_path, workers=0, model=other, progress=False)
+    assert json.loads((tmp_path / "job.json").read_text())["reused_searches"] == 0
 
 
 def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
@@ -103,7 +139,8 @@ def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
     child = sorted(p for p in (tmp_path / "cache.zarr" / "children").glob("*/c/**/*")
                    if p.is_file())
     child[0].write_bytes(child[0].read_bytes()[:-7] + b"1234567")
-    again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+    again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False,
+                    reuse=False)  # replay through the damaged cache
     stats = json.loads((tmp_path / "job.json").read_text())["cache"]
     assert stats["corrupt"] >= 2
     assert sum(r["predictions"]["computed"] for r in again.values()) > 0

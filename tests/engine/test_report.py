@@ -39,3 +39,17 @@ def test_report_numbers_come_from_the_results(results, tmp_path):
     for png in ("depth_sweep.png", "predictions_per_cycle.png", "after5_greedy.png",
                 "cycles_nominal.png", "dig_sequence_d1.png"):
         assert (tmp_path / "report" / "figures" / png).exists()
+
+
+def test_wall_clock_counts_the_runs_that_computed_reused_results(tmp_path):
+    job = {"model": "oracle", "horizon": 1, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
+    out = tmp_path / "run"
+    run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)
+    first = json.loads((out / "job.json").read_text())["total_wall_clock_s"]
+    run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)  # reuses it
+    rerun = json.loads((out / "job.json").read_text())
+    assert rerun["reused_searches"] == 1
+    text = write_report(out, tmp_path / "report").read_text()
+    wall = re.search(r"sum over 2 run\(s\) of 1 job\(s\)\): ([0-9.]+) s", text)
+    assert wall and float(wall.group(1)) == pytest.approx(first + rerun["total_wall_clock_s"],
+                                                          abs=0.1)
