@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 EVAL_PILE_BASE = 1_000_000
+NEIGHBOUR_STEP = 0.02  # a-units: the simulator-side headroom check of the optimal action
 
 
 def register(sub) -> None:
@@ -112,14 +113,23 @@ def _action_check(model, states) -> dict:
 
     piles, poses = [s[0] for s in states], np.array([s[1] for s in states])
     plan = model.plan_loads(piles, poses)
-    opt, init, pred_err = [], [], []
+    a0 = np.asarray(A_LOAD_INITIAL, dtype=float)
+    # The simulator's own headroom for a local descent: does any action one small step
+    # (NEIGHBOUR_STEP along one parameter) from the initial guess execute better?
+    neighbours = [np.clip(a0 + sign * NEIGHBOUR_STEP * np.eye(4)[k], 0.0, 1.0)
+                  for k in range(4) for sign in (-1.0, 1.0)]
+    neighbours = [a for a in neighbours if not np.allclose(a, a0)]
+    opt, init, pred_err, headroom = [], [], [], []
     for hf, pose, a, m in zip(piles, poses, plan.a_load, plan.mass, strict=True):
-        r_opt, r_init = simulate(hf, pose, a), simulate(hf, pose, A_LOAD_INITIAL)
+        r_opt, r_init = simulate(hf, pose, a), simulate(hf, pose, a0)
         opt.append(float(load_cost(r_opt.mass, r_opt.time, r_opt.work)))
         init.append(float(load_cost(r_init.mass, r_init.time, r_init.work)))
         pred_err.append(abs(m - r_opt.mass) / max(r_opt.mass, 1.0))
+        near = [simulate(hf, pose, b) for b in neighbours]
+        headroom.append(min(float(load_cost(r.mass, r.time, r.work)) for r in near) < init[-1])
     opt, init = np.array(opt), np.array(init)
     return {"n": len(opt), "beats_initial": float(np.mean(opt < init)),
+            "neighbour_beats_initial": float(np.mean(headroom)),
             "not_worse": float(np.mean(opt <= init + 1e-9)),
             "mean_cost_optimal": float(opt.mean()), "mean_cost_initial": float(init.mean()),
             "predicted_cost_optimal": float(plan.cost().mean()),
@@ -175,7 +185,9 @@ def _print(out: dict) -> None:
             _print_accuracy(out[key], what)
     print(f"optimal action       beats [1, 0, 0.5, 0.5] in the simulator on "
           f"{act['beats_initial']:.0%} of {act['n']} poses "
-          f"(w'P {act['mean_cost_optimal']:.3f} vs {act['mean_cost_initial']:.3f})")
+          f"(w'P {act['mean_cost_optimal']:.3f} vs {act['mean_cost_initial']:.3f}); "
+          f"a simulator neighbour ({NEIGHBOUR_STEP} along one parameter) beats it on "
+          f"{act['neighbour_beats_initial']:.0%}")
     if "rollout" in out:
         ro = out["rollout"]
         print(f"rollout (pile {ro['pile_seed']}): step  MAE cm  removed sim/model m3  slope excess")
