@@ -4,8 +4,8 @@
 (:mod:`models.mass_balance`: the cut is rescaled so the window loses ψ's
 M / ρ) → ``replace``, then a repose correction of the written-back area (the
 networks do not know that gravel cannot stand steeper than 32°, and open-loop
-rollouts would otherwise pile up small over-steep errors). ``predict_loads`` is ψ of Eq. (6), ``plan_loads``
-adds the optimal action of Eq. (10).
+rollouts would otherwise pile up small over-steep errors). ``predict_loads`` is
+ψ of Eq. (6), ``plan_loads`` adds the optimal action of Eq. (10).
 
 Candidates of one search state share a pile object; windows and ψ codes are
 computed once per distinct (pile, pose) and scattered back.
