@@ -16,6 +16,7 @@ from engine.search import Plan
 from models.scenario import DUMP_TIME
 
 SUBTASKS = ("load", "vturn1", "vturn2", "dump")
+PLOT_FILES = ("pile_after_5.png", "cycles.png", "dig_sequence.png")  # per search, with plots
 
 
 def _split(load: np.ndarray, vturn: np.ndarray) -> dict:
@@ -125,10 +126,11 @@ def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -
     write_heightfields(out / "piles.zarr", {"predicted": result.states, "executed": states},
                        hf.origin, hf.cell)
     after = min(5, len(executed))
-    plot_pile(states[after], out / "pile_after_5.png", region=scenario.region,
+    pile_png, cycles_png, sequence_png = (out / name for name in PLOT_FILES)
+    plot_pile(states[after], pile_png, region=scenario.region,
               receiver=scenario.receiver,
               title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
-    plot_subtasks(rec, out / "cycles.png")
-    plot_dig_sequence(hf, rec, out / "dig_sequence.png", region=scenario.region,
+    plot_subtasks(rec, cycles_png)
+    plot_dig_sequence(hf, rec, sequence_png, region=scenario.region,
                       receiver=scenario.receiver)
     write_json(out / "results.json", rec)

@@ -12,7 +12,13 @@ from engine.cache import StateCache, state_hash
 from engine.coordinator import Coordinator, LocalBackend, RayBackend
 from engine.execute import closed_loop, replay
 from engine.job import Job
-from engine.results import record, write_heightfields, write_json, write_search_outputs
+from engine.results import (
+    PLOT_FILES,
+    record,
+    write_heightfields,
+    write_json,
+    write_search_outputs,
+)
 from engine.scenario import vturn_table_for
 from engine.search import plan
 
@@ -158,8 +164,7 @@ def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
     if not ok:
         return None  # another search's result (the job, model or table changed)
     wanted = ([folder / "piles.zarr"] if spec.save_piles or plots else []) + (
-        [folder / n for n in ("pile_after_5.png", "cycles.png", "dig_sequence.png")]
-        if plots else [])
+        [folder / name for name in PLOT_FILES] if plots else [])
     return rec if all(p.exists() for p in wanted) else None
 
 
