@@ -142,18 +142,24 @@ def _compile():
     def kernel(z, cell, tan, tol, omega, max_sweeps):  # pragma: no cover - compiled
         ny, nx = z.shape
         half = 0.5 * omega
+        # Active box [y0, y1) × [x0, x1), shrunk to the collapsing front after each
+        # sweep exactly as relax_numpy does (same pairs, same order, same result).
+        y0, y1, x0, x1 = 0, ny, 0, nx
         for sweep in range(1, max_sweeps + 1):
             worst = 0.0
+            r0, r1, c0, c1 = ny, -1, nx, -1  # bounding box of this sweep's changes
             for d in range(4):  # E, N, NE, NW as in _pairs
                 di = 0 if d == 0 else 1
                 dj = 1 if d == 0 else (0 if d == 1 else (1 if d == 2 else -1))
                 thr = cell * tan * (1.0 if d < 2 else math.sqrt(2.0))
                 for p in range(2):
                     if d == 0:
-                        i0, i1, istep, j0, j1, jstep = 0, ny, 1, p, nx - 1, 2
+                        i0, i1, istep, j0, j1, jstep = y0, y1, 1, x0 + p, x1 - 1, 2
                     else:
-                        i0, i1, istep = p, ny - 1, 2
-                        j0, j1, jstep = (1 if dj < 0 else 0), (nx - 1 if dj > 0 else nx), 1
+                        i0, i1, istep = y0 + p, y1 - 1, 2
+                        j0 = x0 + 1 if dj < 0 else x0
+                        j1 = x1 - 1 if dj > 0 else x1
+                        jstep = 1
                     for i in range(i0, i1, istep):
                         for j in range(j0, j1, jstep):
                             diff = z[i, j] - z[i + di, j + dj]
@@ -163,8 +169,16 @@ def _compile():
                                 f = math.copysign(e * half, diff)
                                 z[i, j] -= f
                                 z[i + di, j + dj] += f
+                                r0 = min(r0, i)
+                                r1 = max(r1, i + di)
+                                c0 = min(c0, min(j, j + dj))
+                                c1 = max(c1, max(j, j + dj))
             if worst <= tol:
                 return sweep
+            if r1 < 0:  # nothing moved (cannot happen with worst > tol; kept for safety)
+                continue
+            y0, y1 = max(r0 - 10, 0) & ~1, min(r1 + 11, ny)
+            x0, x1 = max(c0 - 10, 0) & ~1, min(c1 + 11, nx)
         return max_sweeps
 
     return kernel
