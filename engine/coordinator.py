@@ -5,8 +5,10 @@ Each search is the very generator the serial evaluator drives
 coordinator collects the pending request of every live search, deduplicates
 them against each other and the cache, cuts what is left into batches for the
 backend (in-process, or Ray actors), stores the answers in the cache and sends
-each search its own answer. Progress lives in the cache, so a killed job
-rerun resumes where it stopped, and a finished one computes nothing.
+each search its own answer. With Ray workers and several searches the
+searches form two groups whose rounds alternate (see :class:`Coordinator`), so
+this process's own work overlaps the workers'. Progress lives in the cache, so
+a killed job rerun resumes where it stopped, and a finished one computes nothing.
 """
 
 from __future__ import annotations
@@ -33,7 +35,12 @@ def _settings_kw(s: Settings) -> dict:
 
 
 class LocalBackend:
-    """Batches computed in this process (no Ray): for tests and one-core runs."""
+    """Batches computed in this process (no Ray): for tests and one-core runs.
+
+    ``evaluate`` / ``expand`` compute at once; ``gather`` hands back what they did.
+    """
+
+    pipelined = False  # nothing to overlap: the coordinator runs one round at a time
 
     def __init__(self, model, vturn):
         self.model, self.vturn = model, vturn
@@ -49,12 +56,22 @@ class LocalBackend:
         return [[h.z for h in evaluation.expand_states(self.model, states, p, a)]
                 for states, p, a in batches]
 
+    def gather(self, pending):
+        return pending
+
     def end_round(self) -> None:
         pass
 
 
 class RayBackend:
-    """Batches sent to a :class:`workers.pool.WorkerPool`; states travel by reference."""
+    """Batches sent to a :class:`workers.pool.WorkerPool`; states travel by reference.
+
+    ``evaluate`` / ``expand`` only submit (they return the calls in flight);
+    ``gather`` waits for them, so the coordinator can prepare one group of searches
+    while the workers compute another's.
+    """
+
+    pipelined = True
 
     def __init__(self, pool):
         self.pool = pool
@@ -63,16 +80,25 @@ class RayBackend:
         return len(self.pool)
 
     def evaluate(self, batches):
-        futs = [self.pool.submit("evaluate", [self.pool.put(state_hash(h), h) for h in states],
-                                 _settings_kw(s)) for states, s in batches]
-        return self.pool.gather(futs)
+        return "evaluate", batches, [
+            self.pool.submit("evaluate", *self._put(states), _settings_kw(s))
+            for states, s in batches]
 
     def expand(self, batches):
-        futs = [self.pool.submit("expand", [self.pool.put(state_hash(h), h) for h in states],
-                                 p, a) for states, p, a in batches]
+        return "expand", batches, [self.pool.submit("expand", *self._put(states), p, a)
+                                   for states, p, a in batches]
+
+    def gather(self, pending):
+        kind, batches, futs = pending
+        got = self.pool.gather(futs)
+        if kind == "evaluate":
+            return got
         # Workers send back only the changed box of each child (workers.evaluation.diff_patch).
-        return [[evaluation.apply_patch(h.z, patch) for h, patch in zip(b[0], got, strict=True)]
-                for b, got in zip(batches, self.pool.gather(futs), strict=True)]
+        return [[evaluation.apply_patch(h.z, patch) for h, patch in zip(b[0], g, strict=True)]
+                for b, g in zip(batches, got, strict=True)]
+
+    def _put(self, states) -> tuple[list, list]:
+        return self.pool.put([(state_hash(h), h) for h in states])
 
     def end_round(self) -> None:
         self.pool.end_round()
@@ -85,8 +111,29 @@ class _Live:
     counters: Counters = field(default_factory=Counters)
 
 
+@dataclass
+class _Round:
+    """One group's round in flight: what it asked, what was known, what was sent."""
+
+    group: dict  # label -> _Live
+    keys: dict  # label -> the keys of its request, in order
+    evals: dict  # key -> Candidates known at dispatch (cache or this round)
+    children: dict  # key -> Heightfield known at dispatch
+    eval_sent: tuple | None  # (owners, pending) or None
+    exp_sent: tuple | None
+    eval_waits: set  # keys another group's round in flight is computing
+    exp_waits: set
+
+
 class Coordinator:
-    """Advances a job graph of searches level by level against a backend and a cache."""
+    """Advances a job graph of searches level by level against a backend and a cache.
+
+    With a pipelined backend (Ray) and several searches, the searches are dealt
+    into two groups whose rounds alternate: while the workers compute one group's
+    batches, this process answers the other group's searches and sends their next
+    requests, so neither side waits for the other. An entry both groups ask for
+    is computed once: the later group waits for the earlier one's answer.
+    """
 
     def __init__(self, backend, *, model_id: str, vturn_id: str, cache: StateCache | None = None,
                  batch_rows: int = 256, flush_every_s: float = 2.0):
@@ -98,6 +145,12 @@ class Coordinator:
         # this many seconds of work.
         self.flush_every_s = flush_every_s
         self.rounds = 0
+        self.waited = 0  # entries a group took from the other group's round in flight
+        # key -> answer of a round in flight that another group waits for, and how many
+        # groups wait (an answer is kept until the last of them has collected it)
+        self._in_flight: set[str] = set()
+        self._shared: dict[str, object] = {}
+        self._waiters: dict[str, int] = defaultdict(int)
 
     def run(self, searches: dict[str, object]) -> dict[str, tuple[object, Counters]]:
         """Drive every search generator to its end; returns {label: (result, counters)}."""
@@ -105,17 +158,28 @@ class Coordinator:
         done: dict[str, tuple[object, Counters]] = {}
         for label, gen in searches.items():
             self._advance(label, _Live(gen, None), None, live, done, first=True)
+        n = 2 if getattr(self.backend, "pipelined", False) and len(live) >= 2 else 1
+        groups: list[dict[str, _Live]] = [{} for _ in range(n)]
+        for i, label in enumerate(live):
+            groups[i % n][label] = live[label]
         last_flush = time.monotonic()
         try:
-            while live:
-                self.rounds += 1
-                answers = self._round(live)
+            flying = [self._dispatch(g) if g else None for g in groups]
+            # Keep the states of this cycle and the last in the object store: a group's
+            # Expand sends what its previous round evaluated.
+            self.backend.end_round()
+            while any(r is not None for r in flying):
+                for i, group in enumerate(groups):
+                    if flying[i] is None:
+                        continue
+                    answers = self._collect(flying[i])
+                    for label in list(group):
+                        self._advance(label, group[label], answers[label], group, done)
+                    flying[i] = self._dispatch(group) if group else None
                 self.backend.end_round()
                 if time.monotonic() - last_flush >= self.flush_every_s:
                     self.cache.flush(wait=False)  # whole rounds reach disk together
                     last_flush = time.monotonic()
-                for label in list(live):
-                    self._advance(label, live[label], answers[label], live, done)
         except BaseException:
             try:  # on an error or Ctrl-C too, what was computed is kept for the rerun
                 self.cache.flush()
@@ -133,58 +197,88 @@ class Coordinator:
             live.pop(label, None)
             done[label] = (stop.value, item.counters)
 
-    # --- one round: merge, dedupe, batch, dispatch, answer ------------------------------
+    # --- one round: merge, dedupe, batch, dispatch; then collect and answer -------------
 
-    def _round(self, live: dict[str, _Live]) -> dict[str, list]:
+    def _dispatch(self, group: dict[str, _Live]) -> _Round:
+        """Merge the group's requests, answer what is known, send the rest to the backend."""
+        self.rounds += 1
         evals, children = {}, {}  # key -> answer, filled from the cache or the backend
         eval_todo: dict[str, tuple] = {}  # key -> (state, settings, requester)
         exp_todo: dict[str, tuple] = {}  # key -> (state, pose, a_load, requester)
+        eval_waits, exp_waits = set(), set()
         keys: dict[str, list[str]] = {}
-        for label, item in live.items():
+        for label, item in group.items():
             req = item.request
             if isinstance(req, Evaluate):
                 ks = [eval_key(state_hash(h), self.model_id, self.vturn_id, req.settings)
                       for h in req.states]
                 for k, h in zip(ks, req.states, strict=True):
-                    if k not in evals and k not in eval_todo:
-                        hit = self.cache.get_eval(k)
-                        if hit is None:
-                            eval_todo[k] = (h, req.settings, label)
-                        else:
-                            evals[k] = hit
+                    if k in evals or k in eval_todo or k in eval_waits:
+                        continue
+                    if k in self._in_flight:
+                        eval_waits.add(k)
+                        self._waiters[k] += 1
+                    elif (hit := self.cache.get_eval(k)) is not None:
+                        evals[k] = hit
+                    else:
+                        eval_todo[k] = (h, req.settings, label)
             elif isinstance(req, Expand):
                 ks = [expand_key(state_hash(h), self.model_id, p, a)
                       for h, p, a in zip(req.states, req.poses, req.a_load, strict=True)]
                 for k, h, p, a in zip(ks, req.states, req.poses, req.a_load, strict=True):
-                    if k not in children and k not in exp_todo:
-                        hit = self.cache.get_child(k, h)
-                        if hit is None:
-                            exp_todo[k] = (h, p, a, label)
-                        else:
-                            children[k] = hit
+                    if k in children or k in exp_todo or k in exp_waits:
+                        continue
+                    if k in self._in_flight:
+                        exp_waits.add(k)
+                        self._waiters[k] += 1
+                    elif (hit := self.cache.get_child(k, h)) is not None:
+                        children[k] = hit
+                    else:
+                        exp_todo[k] = (h, p, a, label)
             else:
                 raise TypeError(f"unknown request {type(req).__name__} from {label}")
             keys[label] = ks
-        self._compute_evals(eval_todo, evals, live)
-        self._compute_children(exp_todo, children, live)
+        sent = _Round(group, keys, evals, children, self._send_evals(eval_todo),
+                      self._send_children(exp_todo), eval_waits, exp_waits)
+        self._in_flight.update(eval_todo)
+        self._in_flight.update(exp_todo)
+        return sent
+
+    def _collect(self, r: _Round) -> dict[str, list]:
+        """Wait for a round's batches, cache them and answer each search of its group."""
+        self._receive_evals(r.eval_sent, r.evals, r.group)
+        self._receive_children(r.exp_sent, r.children, r.group)
+        for waits, out in ((r.eval_waits, r.evals), (r.exp_waits, r.children)):
+            for k in waits:
+                out[k] = self._shared[k]
+                self.waited += 1
+                self._waiters[k] -= 1
+                if self._waiters[k] == 0:
+                    del self._waiters[k], self._shared[k]
         answers = {}
-        for label, item in live.items():
+        for label, item in r.group.items():
             if isinstance(item.request, Evaluate):
-                answers[label] = [evals[k] for k in keys[label]]
+                answers[label] = [r.evals[k] for k in r.keys[label]]
                 item.counters.requested += sum(len(c) for c in answers[label])
             else:
-                answers[label] = [children[k] for k in keys[label]]
-                item.counters.expansions_requested += len(keys[label])
+                answers[label] = [r.children[k] for k in r.keys[label]]
+                item.counters.expansions_requested += len(r.keys[label])
         return answers
+
+    def _landed(self, k: str, value) -> None:
+        """A computed answer is back: hand it to the groups waiting for it."""
+        self._in_flight.discard(k)
+        if self._waiters.get(k):
+            self._shared[k] = value
 
     def _batches(self, n_items: int, rows_per_item: float) -> int:
         """Items per batch: about ``batch_rows`` rows, and at least one batch per worker."""
         per = max(1, int(self.batch_rows / max(rows_per_item, 1.0)))
         return max(1, min(per, math.ceil(n_items / max(len(self.backend), 1))))
 
-    def _compute_evals(self, todo: dict, out: dict, live) -> None:
+    def _send_evals(self, todo: dict) -> tuple | None:
         if not todo:
-            return
+            return None
         by_settings = defaultdict(list)
         for k, (h, s, label) in todo.items():
             by_settings[s].append((k, h, label))
@@ -195,16 +289,23 @@ class Coordinator:
                 chunk = items[i : i + step]
                 batches.append(([h for _, h, _ in chunk], s))
                 owners.append(chunk)
-        for chunk, rows in zip(owners, self.backend.evaluate(batches), strict=True):
+        return owners, self.backend.evaluate(batches)
+
+    def _receive_evals(self, sent: tuple | None, out: dict, group) -> None:
+        if sent is None:
+            return
+        owners, pending = sent
+        for chunk, rows in zip(owners, self.backend.gather(pending), strict=True):
             for (k, _, label), r in zip(chunk, rows, strict=True):
                 c = unpack(r)
                 out[k] = c
                 self.cache.put_eval(k, c)
-                live[label].counters.computed += len(c)
+                self._landed(k, c)
+                group[label].counters.computed += len(c)
 
-    def _compute_children(self, todo: dict, out: dict, live) -> None:
+    def _send_children(self, todo: dict) -> tuple | None:
         if not todo:
-            return
+            return None
         items = list(todo.items())
         # A Φ expansion weighs as 4 candidate rows: a worker's Φ activations and the states
         # it holds for a call grow with the batch (256 per call measured 1.25 GB per worker,
@@ -216,9 +317,16 @@ class Coordinator:
             batches.append(([v[0] for _, v in chunk], np.array([v[1] for _, v in chunk]),
                             np.array([v[2] for _, v in chunk])))
             owners.append(chunk)
-        for chunk, zs in zip(owners, self.backend.expand(batches), strict=True):
+        return owners, self.backend.expand(batches)
+
+    def _receive_children(self, sent: tuple | None, out: dict, group) -> None:
+        if sent is None:
+            return
+        owners, pending = sent
+        for chunk, zs in zip(owners, self.backend.gather(pending), strict=True):
             for (k, (parent, _, _, label)), z in zip(chunk, zs, strict=True):
                 child = Heightfield(z, parent.origin, parent.cell)
                 out[k] = child
                 self.cache.put_child(k, child)
-                live[label].counters.expansions_computed += 1
+                self._landed(k, child)
+                group[label].counters.expansions_computed += 1

@@ -124,7 +124,8 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
                "computed_this_run": {
                    "predictions": sum(r["predictions"]["computed"] for r in fresh),
                    "expansions": sum(r["expansions"]["computed"] for r in fresh)},
-               "rounds": coord.rounds, "cache": cache.stats.as_dict(),
+               "rounds": coord.rounds, "shared_in_flight": coord.waited,
+               "cache": cache.stats.as_dict(),
                "workers": [] if pool is None else pool.info(),
                "machine": machine_info(),
                "total_wall_clock_s": time.perf_counter() - t_start}

@@ -3,7 +3,8 @@
 One CPU each (``num_cpus=1``), pinned to a core where the OS allows, with
 PyTorch and OpenCV held to one thread, so K actors use K cores without
 oversubscription. Pile states arrive as object-store references (put once by
-the coordinator) and are fetched here, never pickled per call.
+the coordinator, in bundles: ``WorkerPool.put``) and are fetched here, never
+pickled per call.
 """
 
 from __future__ import annotations
@@ -33,14 +34,15 @@ def _pin(index: int) -> int | None:
     return core
 
 
-def _release_memory() -> None:
-    """Hand freed heap back to the OS (glibc only; a no-op elsewhere).
+def _release_memory(min_interval_s: float = 1.0) -> None:
+    """Hand freed heap back to the OS (glibc only; a no-op elsewhere), at most once a second.
 
     A batch's Φ/ψ activations and fetched piles are freed after each call, but
     glibc keeps the pages in its per-thread arenas: without this a worker's
-    resident memory only ever grows to its largest batch's high-water mark.
+    resident memory only ever grows to its largest batch's high-water mark. A trim
+    walks the whole heap (1–3 ms measured), so back-to-back calls share one.
     """
-    global _LIBC
+    global _LIBC, _LAST_TRIM
     if _LIBC is None:
         try:
             import ctypes
@@ -49,10 +51,13 @@ def _release_memory() -> None:
             _LIBC.malloc_trim  # noqa: B018 - raises AttributeError where it is missing
         except (OSError, AttributeError):
             _LIBC = False
-    if _LIBC:
+    now = time.monotonic()
+    if _LIBC and now - _LAST_TRIM >= min_interval_s:
         _LIBC.malloc_trim(0)
+        _LAST_TRIM = now
 
 
+_LAST_TRIM = float("-inf")
 _LIBC = None
 
 
@@ -75,10 +80,16 @@ class EvaluationWorker:
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
 
-    def evaluate(self, state_refs: list, settings: dict) -> list:
+    def _states(self, bundle_refs: list, picks: list) -> list:
+        """The batch's pile states from their object-store bundles (WorkerPool.put)."""
         t0 = time.perf_counter()
-        states = ray.get(state_refs)
+        bundles = ray.get(bundle_refs)
+        states = [bundles[b][i] for b, i in picks]
         self.fetch_s += time.perf_counter() - t0
+        return states
+
+    def evaluate(self, bundle_refs: list, picks: list, settings: dict) -> list:
+        states = self._states(bundle_refs, picks)
         t0 = time.perf_counter()
         out = evaluation.evaluate_states(self.model, self.vturn, states, **settings)
         self.busy_s += time.perf_counter() - t0
@@ -88,10 +99,8 @@ class EvaluationWorker:
         _release_memory()
         return out
 
-    def expand(self, state_refs: list, poses, a_load) -> list:
-        t0 = time.perf_counter()
-        states = ray.get(state_refs)
-        self.fetch_s += time.perf_counter() - t0
+    def expand(self, bundle_refs: list, picks: list, poses, a_load) -> list:
+        states = self._states(bundle_refs, picks)
         t0 = time.perf_counter()
         out = evaluation.expand_states(self.model, states, poses, a_load)
         self.busy_s += time.perf_counter() - t0

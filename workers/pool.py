@@ -92,12 +92,12 @@ class WorkerPool:
         pin = address is None
         self.actors = [EvaluationWorker.remote(self._model_ref, self._vturn_ref, i, pin)
                        for i in range(n)]
-        # state hash -> ObjectRef, for the states of this round and the last one: an
-        # Expand round sends the states the round before evaluated, and nothing older is
-        # sent again (the coordinator's cache answers it). Holding more only pins
-        # object-store memory (an LRU of 4,096 states pinned ~1 GB).
-        self._refs: dict[str, object] = {}
-        self._last_refs: dict[str, object] = {}
+        # state hash -> (bundle ObjectRef, index), for the states of this round and the
+        # last one: an Expand round sends the states the round before evaluated, and
+        # nothing older is sent again (the coordinator's cache answers it). Holding more
+        # only pins object-store memory (an LRU of 4,096 states pinned ~1 GB).
+        self._refs: dict[str, tuple] = {}
+        self._last_refs: dict[str, tuple] = {}
         self._next = 0
         # Wait for every actor's constructor (importing torch, unpacking the model: ~2 s)
         # here, so the job's wall-clock measures planning, not start-up, and a worker that
@@ -107,17 +107,40 @@ class WorkerPool:
     def __len__(self) -> int:
         return len(self.actors)
 
-    def put(self, key: str, hf):
-        """An object-store reference to ``hf``, put once per content hash."""
+    def put(self, items: list[tuple[str, object]]) -> tuple[list, list[tuple[int, int]]]:
+        """Object-store addresses of the states ``[(content hash, hf), ...]``.
+
+        The states not sent in this round or the last go into the store together, as
+        one bundle: a ``ray.put`` costs ~0.7 ms whatever its size, ~30 of them per
+        round were a tenth of a job's wall-clock, and a bundle of a batch's new
+        states is one. Returns the distinct bundle references and, per state,
+        (index into those references, index inside that bundle).
+        """
         import ray
 
-        ref = self._refs.get(key)
-        if ref is None:
-            ref = self._last_refs.get(key)
-            if ref is None:
-                ref = ray.put(hf)
-            self._refs[key] = ref
-        return ref
+        found, new = {}, []
+        for key, hf in items:
+            if key in found:
+                continue
+            at = self._refs.get(key) or self._last_refs.get(key)
+            if at is None:
+                new.append((key, hf))
+            else:
+                found[key] = at
+        if new:
+            ref = ray.put(tuple(hf for _, hf in new))
+            for i, (key, _) in enumerate(new):
+                found[key] = (ref, i)
+        refs, slot = [], {}
+        picks = []
+        for key, _ in items:
+            ref, i = found[key]
+            self._refs[key] = (ref, i)
+            b = slot.setdefault(ref, len(refs))
+            if b == len(refs):
+                refs.append(ref)
+            picks.append((b, i))
+        return refs, picks
 
     def end_round(self) -> None:
         """Release the references of states not sent in this round or the last."""

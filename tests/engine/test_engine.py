@@ -82,8 +82,17 @@ def test_in_process_engine_equals_serial(tmp_path, serial):
 def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
     records = run_job(parse_job(JOB), tmp_path, workers=workers, model=MODEL, progress=False)
     assert_same_plans(records, serial)
-    info = json.loads((tmp_path / "job.json").read_text())["workers"]
+    summary = json.loads((tmp_path / "job.json").read_text())
+    info = summary["workers"]
     assert len(info) == workers and all(w["calls"] > 0 for w in info)
+    # The searches ran as two groups with alternating rounds; the greedy and tree searches
+    # of a pile share its first evaluation, which the later group took from the earlier
+    # one's round in flight: every entry was still computed once, as in one process.
+    assert summary["shared_in_flight"] > 0
+    local = run_job(parse_job(JOB), tmp_path / "local", workers=0, model=MODEL, progress=False)
+    for what in ("predictions", "expansions"):
+        assert (sum(r[what]["computed"] for r in records.values())
+                == sum(r[what]["computed"] for r in local.values()))
 
 
 def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
