@@ -166,6 +166,19 @@ def test_nan_or_misshapen_heightfields_never_reach_the_simulator():
         Heightfield(z[0], pile(0).origin)
 
 
+def test_compiled_and_numpy_relaxation_agree_on_a_local_collapse():
+    # A steep mound on a wide repose-stable slope: after the first sweeps only a small
+    # front still moves, so both paths shrink their sweep to it, and must agree exactly.
+    y, x = np.mgrid[0:120, 0:160] * 0.1
+    z = np.maximum(2.0 - 0.5 * TAN_REPOSE * np.hypot(x - 8.0, y - 6.0), 0.0)
+    z[55:62, 75:83] += 1.2
+    a, na = relax(z, cell=0.1)
+    b, nb = relax_numpy(z, cell=0.1)
+    assert na == nb > 3 and np.allclose(a, b, atol=1e-12)
+    assert a.sum() == pytest.approx(z.sum(), rel=1e-12)
+    assert max_slope(a, cell=0.1).max() <= TAN_REPOSE + 0.011
+
+
 def test_compiled_and_numpy_relaxation_agree():
     rng = np.random.default_rng(0)
     z = np.maximum(rng.normal(0.5, 0.6, size=(40, 50)), 0.0)
