@@ -56,28 +56,37 @@ def optimal_action(
     """
     code = code.detach()
     b = code.shape[0]
-    a = torch.tensor(a0, dtype=code.dtype).expand(b, 4).clone()
-    best_a, best_mtw = a.clone(), torch.zeros(b, 3, dtype=code.dtype)
-    best_c = torch.full((b,), float("inf"), dtype=code.dtype)
-    prev_c = torch.full((b,), float("inf"), dtype=code.dtype)
-    stall = torch.zeros(b, dtype=torch.long)
-    iters = torch.zeros(b, dtype=torch.long)
-    active = torch.arange(b)
+    dt = np.float32 if code.dtype == torch.float32 else np.float64
+    best_a = np.tile(np.asarray(a0, dtype=dt), (b, 1))
+    best_mtw = np.zeros((b, 3), dt)
+    best_c = np.full(b, np.inf, dt)
+    iters = np.zeros(b, np.int64)
+    # The active rows' state is kept compact (row i of these is original row idx[i]) and
+    # in NumPy: the bookkeeping was half the loop's time as ~20 small torch ops per
+    # iteration. ψ sees exactly the rows and values it did, so results are unchanged.
+    idx = np.arange(b)
+    a = best_a.copy()
+    prev_c = np.full(b, np.inf, dt)
+    stall = np.zeros(b, np.int64)
+    code_act = code
     for _ in range(max_iter):
-        if len(active) == 0:
+        if len(idx) == 0:
             break
-        a_req = a[active].clone().requires_grad_(True)
-        mtw = head(code[active], a_req)
+        a_req = torch.from_numpy(a).requires_grad_(True)
+        mtw = head(code_act, a_req)
         c = load_cost_torch(mtw, weights=weights, norm=norm)
         (g,) = torch.autograd.grad(c.sum(), a_req)
-        c, mtw = c.detach(), mtw.detach()
-        better = c < best_c[active]
-        rows = active[better]
-        best_c[rows], best_a[rows], best_mtw[rows] = c[better], a_req.detach()[better], mtw[better]
-        stall[active] = torch.where(prev_c[active] - c < tol, stall[active] + 1, 0)
-        prev_c[active] = c
-        iters[active] += 1
-        a[active] = (a_req.detach() - eta * g).clamp(0.0, 1.0)
-        active = active[stall[active] < patience]
-    return OptimalAction(best_a.numpy().astype(np.float64), best_mtw.numpy().astype(np.float64),
-                         best_c.numpy().astype(np.float64), iters.numpy())
+        c, mtw, g = c.detach().numpy(), mtw.detach().numpy(), g.numpy()
+        better = c < best_c[idx]
+        rows = idx[better]
+        best_c[rows], best_a[rows], best_mtw[rows] = c[better], a[better], mtw[better]
+        stall = np.where(prev_c - c < tol, stall + 1, 0)
+        prev_c = c
+        iters[idx] += 1
+        a = np.clip(a - eta * g, 0.0, 1.0)
+        keep = stall < patience
+        if not keep.all():
+            idx, a, prev_c, stall = idx[keep], a[keep], prev_c[keep], stall[keep]
+            code_act = code_act[torch.from_numpy(keep)]
+    return OptimalAction(best_a.astype(np.float64), best_mtw.astype(np.float64),
+                         best_c.astype(np.float64), iters)
