@@ -62,8 +62,9 @@ def optimal_action(
     best_c = np.full(b, np.inf, dt)
     iters = np.zeros(b, np.int64)
     # The active rows' state is kept compact (row i of these is original row idx[i]) and
-    # in NumPy: the bookkeeping was half the loop's time as ~20 small torch ops per
-    # iteration. ψ sees exactly the rows and values it did, so results are unchanged.
+    # in NumPy, where ~20 small ops per iteration cost less than as torch ops (3–5 % of
+    # the whole descent in an interleaved A/B at 64 and 256 rows). ψ sees exactly the
+    # rows and values it saw with torch bookkeeping, so the results are bit for bit the same.
     idx = np.arange(b)
     a = best_a.copy()
     prev_c = np.full(b, np.inf, dt)
