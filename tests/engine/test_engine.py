@@ -208,12 +208,19 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
         assert [c.pose.tolist() for c in result.cycles] == [c.pose.tolist() for c in ref.cycles]
 
 
-def test_memory_cache_is_bounded():
+def test_memory_cache_is_bounded_and_gives_back_exact_states():
     hf = reference_pile(0)
-    cache = StateCache(None, memory_bytes=3 * hf.z.nbytes)
-    for i in range(10):
-        cache.put_child(f"{i:064x}", hf)
-    assert len(cache) == 3
+    cache = StateCache(None, memory_bytes=hf.z.nbytes)
+    states = [hf.with_z(hf.z + np.float32(0.001 * i)) for i in range(30)]
+    for i, s in enumerate(states):
+        cache.put_child(f"{i:064x}", s)
+    # States are held compressed (a map is mostly flat ground), so one raw state's
+    # budget holds several, but never more than the budget allows.
+    assert 1 < len(cache) < 30 and cache.memory_size <= hf.z.nbytes
+    kept = [i for i in range(30) if cache.get_child(f"{i:064x}", hf) is not None]
+    assert kept == list(range(30 - len(kept), 30))  # least recently used went first
+    for i in kept:
+        assert np.array_equal(cache.get_child(f"{i:064x}", hf).z, states[i].z)
 
 
 def wlplan(*args, cwd):
