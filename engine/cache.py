@@ -38,7 +38,8 @@ class _Packed:
 
     A pile map is mostly flat ground: a state packs ~4.6× smaller in 0.1 ms and
     unpacks in 0.03 ms, so the same memory budget holds ~4× the states, and a read
-    that would otherwise go to disk (≈ 1.2 ms through Zarr) stays in memory.
+    that would otherwise go to disk (≈ 1.2 ms through Zarr) stays in memory. Used
+    once the budget is full (the 390-search study: 92,646 reads from Zarr → 22,790).
     """
 
     data: bytes
@@ -53,6 +54,7 @@ class _Packed:
 def _codec():
     global _CODEC
     if _CODEC is None:
+        _single_threaded_blosc()
         try:
             from numcodecs import Blosc
 
@@ -63,6 +65,19 @@ def _codec():
 
 
 _CODEC = None
+
+
+def _single_threaded_blosc() -> None:
+    """Blosc in this process on one thread. It defaults to one thread per core, and the
+    cache's compression then competes with the workers for the cores they are pinned
+    to: an interleaved A/B on a 12-search job measured the job graph 36.0–36.5 s with
+    one thread against 37.3–41.2 s with two."""
+    try:
+        import numcodecs.blosc
+
+        numcodecs.blosc.set_nthreads(1)
+    except (ImportError, AttributeError):
+        pass
 
 
 def _pack(a: np.ndarray):
@@ -146,6 +161,7 @@ class StateCache:
         self.memory_bytes = memory_bytes
         self._mem: OrderedDict[str, tuple] = OrderedDict()
         self._mem_size = 0
+        self._compress = False  # pile states packed in memory once the budget is reached
         self._pending: dict[str, list] = {"evals": [], "children": []}
         self._index: dict[str, dict] = {}
         self.stats = CacheStats()
@@ -156,6 +172,7 @@ class StateCache:
         self._executor = None  # one background writer thread, made on first use
         self._writer = None  # its pending write, if any
         if self.path is not None:
+            _single_threaded_blosc()
             import zarr
 
             self._root = zarr.open_group(str(self.path), mode="a")
@@ -334,7 +351,7 @@ class StateCache:
                 for (k, d), (a, b) in zip(items, spans, strict=True)]
 
     def _remember(self, mk: str, value: tuple) -> None:
-        if mk.startswith("children/"):
+        if self._compress and mk.startswith("children/"):
             value = (_pack(value[0]), *value[1:])
         size = value[0].nbytes
         if mk in self._mem:
@@ -343,6 +360,9 @@ class StateCache:
         self._mem.move_to_end(mk)
         self._mem_size += size
         while self._mem_size > self.memory_bytes and len(self._mem) > 1:
+            # Full: from now on pile states are kept compressed. A job that fits never
+            # pays for packing (~0.1 ms a state, measured 3–5 % of a job that fits).
+            self._compress = True
             _, old = self._mem.popitem(last=False)
             self._mem_size -= old[0].nbytes
 

@@ -214,8 +214,8 @@ def test_memory_cache_is_bounded_and_gives_back_exact_states():
     states = [hf.with_z(hf.z + np.float32(0.001 * i)) for i in range(30)]
     for i, s in enumerate(states):
         cache.put_child(f"{i:064x}", s)
-    # States are held compressed (a map is mostly flat ground), so one raw state's
-    # budget holds several, but never more than the budget allows.
+    # Once full, states are held compressed (a map is mostly flat ground), so one raw
+    # state's budget holds several, but never more than the budget allows.
     assert 1 < len(cache) < 30 and cache.memory_size <= hf.z.nbytes
     kept = [i for i in range(30) if cache.get_child(f"{i:064x}", hf) is not None]
     assert kept == list(range(30 - len(kept), 30))  # least recently used went first
