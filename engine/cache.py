@@ -90,8 +90,7 @@ def _pack(a: np.ndarray):
 def _unpack(v) -> np.ndarray:
     if not isinstance(v, _Packed):
         return v
-    out = np.frombuffer(_codec().decode(v.data), dtype=np.dtype(v.dtype)).reshape(v.shape)
-    return out
+    return np.frombuffer(_codec().decode(v.data), dtype=np.dtype(v.dtype)).reshape(v.shape)
 
 
 def state_hash(hf) -> str:
@@ -361,7 +360,7 @@ class StateCache:
         self._mem_size += size
         while self._mem_size > self.memory_bytes and len(self._mem) > 1:
             # Full: from now on pile states are kept compressed. A job that fits never
-            # pays for packing (~0.1 ms a state, measured 3–5 % of a job that fits).
+            # pays for packing (~0.1 ms a state: 4–8 % of a 12-search job that fits, A/B).
             self._compress = True
             _, old = self._mem.popitem(last=False)
             self._mem_size -= old[0].nbytes
