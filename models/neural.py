@@ -14,7 +14,6 @@ computed once per distinct (pile, pose) and scattered back.
 from __future__ import annotations
 
 import hashlib
-import math
 from pathlib import Path
 
 import numpy as np
@@ -23,11 +22,11 @@ import torch
 from models.heightfield import Heightfield
 from models.machine import SOIL_DENSITY
 from models.mass_balance import balance_removal
-from models.optimal_action import ETA, optimal_action
+from models.optimal_action import ETA, optimal_action, psi_cost_grad
 from models.repose import relax
 from models.scenario import NORMALISATION, WEIGHTS, Normalisation
 from models.training import CONFIG_FILE, PHI_FILE, PSI_FILE, load_networks
-from models.window import PHI_WINDOW, PSI_WINDOW, cutout
+from models.window import PHI_WINDOW, PSI_WINDOW, cutout, footprint, replace
 from models.world_model import LoadPrediction, check_batch
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights
@@ -65,7 +64,8 @@ class NeuralWorldModel:
         keys, inverse = _distinct(piles, poses)
         with torch.no_grad():
             code = self.psi.encode(torch.from_numpy(_windows(piles, poses, keys, PSI_WINDOW)))
-        res = optimal_action(self.psi.head, code, weights=weights, norm=norm, eta=self.eta)
+        res = optimal_action(self.psi.head, code, weights=weights, norm=norm, eta=self.eta,
+                             cost_grad=psi_cost_grad(self.psi))
         mtw = res.mtw[inverse]
         return LoadPrediction(res.a_load[inverse], mtw[:, 0], mtw[:, 1], mtw[:, 2])
 
@@ -107,29 +107,11 @@ def _windows(piles, poses, rows, spec) -> np.ndarray:
 
 def _write_back(hf: Heightfield, pose, window: np.ndarray) -> Heightfield:
     """``replace`` the predicted window, then relax its area to the angle of repose."""
-    from models.window import replace
-
     out = replace(hf, pose, window, PHI_WINDOW)
     if out is hf:
         return hf
-    iy0, iy1, ix0, ix1 = _window_box(hf, pose)
-    z = np.array(out.z, dtype=np.float64)
-    z[iy0:iy1, ix0:ix1], _ = relax(z[iy0:iy1, ix0:ix1], cell=hf.cell)
-    return hf.with_z(np.maximum(z, 0.0).astype(np.float32))
-
-
-def _window_box(hf: Heightfield, pose) -> tuple[int, int, int, int]:
-    """Global index box (iy0, iy1, ix0, ix1) of the Φ window plus REPOSE_MARGIN."""
-    x, y, th = (float(v) for v in pose)
-    c, s = math.cos(th), math.sin(th)
-    s_ = PHI_WINDOW
-    us, vs = (-s_.back, s_.side - s_.back), (-s_.side / 2, s_.side / 2)
-    wx = [x + u * c - v * s for u in us for v in vs]
-    wy = [y + u * s + v * c for u in us for v in vs]
-    ny, nx = hf.shape
-    m = REPOSE_MARGIN
-    ix0 = max(int(math.floor((min(wx) - m - hf.origin[0]) / hf.cell)), 0)
-    ix1 = min(int(math.ceil((max(wx) + m - hf.origin[0]) / hf.cell)) + 1, nx)
-    iy0 = max(int(math.floor((min(wy) - m - hf.origin[1]) / hf.cell)), 0)
-    iy1 = min(int(math.ceil((max(wy) + m - hf.origin[1]) / hf.cell)) + 1, ny)
-    return iy0, iy1, ix0, ix1
+    iy0, iy1, ix0, ix1 = footprint(hf, pose, PHI_WINDOW, margin=REPOSE_MARGIN)
+    z = np.array(out.z, dtype=np.float32)
+    box, _ = relax(z[iy0:iy1, ix0:ix1].astype(np.float64), cell=hf.cell)
+    z[iy0:iy1, ix0:ix1] = np.maximum(box, 0.0)
+    return hf.with_z(z)

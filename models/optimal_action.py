@@ -8,6 +8,10 @@ per dig pose outside (paper Fig. 3); only ψ's MLP head runs in the loop.
 Rows are independent: the cost of the batch is the sum of the rows' costs, so a
 row's gradient is its own, and a finished row is frozen (taken out of the batch),
 so batching many piles changes no row's result.
+
+Each step's cost and gradient come from autograd through ``head`` or, for ψ's
+own MLP, from :func:`psi_cost_grad`: the same operations written out, which
+gives the same numbers bit for bit at about half the cost per step.
 """
 
 from __future__ import annotations
@@ -16,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
+from torch import nn
 
 from models.scenario import NORMALISATION, WEIGHTS, Normalisation
 from models.simulator import A_LOAD_INITIAL
@@ -44,16 +50,78 @@ def load_cost_torch(mtw: torch.Tensor, *, weights=WEIGHTS,
             + weights[2] * mtw[:, 2] / norm.W0)
 
 
+def autograd_cost_grad(head):
+    """``(code [B, C], a [B, 4] ndarray, weights, norm) → (cost [B], mtw [B, 3], ∂cost/∂a [B, 4])``
+    (NumPy) by autograd through ``head(code, a_load) → (M, T, W)``: any differentiable head."""
+
+    def cost_grad(code, a, weights, norm):
+        a_req = torch.from_numpy(a).requires_grad_(True)
+        mtw = head(code, a_req)
+        c = load_cost_torch(mtw, weights=weights, norm=norm)
+        (g,) = torch.autograd.grad(c.sum(), a_req)
+        return c.detach().numpy(), mtw.detach().numpy(), g.numpy()
+
+    return cost_grad
+
+
+def psi_cost_grad(psi):
+    """``autograd_cost_grad(psi.head)``, bit for bit, with the backward pass written out.
+
+    For ψ's MLP head (Linear, SiLU, …, Linear; see :class:`models.networks.Psi`).
+    Each line of the backward pass is the formula autograd applies to the forward
+    op it undoes (``derivatives.yaml``), on the same tensors in the same order, so
+    the rounding is the same; what goes is the graph bookkeeping, about half of a
+    step's time at 64 rows (docs/world-model.md). A test checks the equality.
+    """
+    mods = list(psi.mlp)
+    linears = mods[0::2]
+    if not (all(isinstance(m, nn.Linear) for m in linears)
+            and all(isinstance(m, nn.SiLU) for m in mods[1::2]) and len(mods) % 2 == 1):
+        raise TypeError("psi_cost_grad needs ψ's head as Linear, SiLU, …, Linear")
+    silu_backward = torch.ops.aten.silu_backward
+
+    def cost_grad(code, a, weights, norm):
+        with torch.no_grad():
+            x = torch.cat([code, 2.0 * torch.from_numpy(a).to(code.dtype) - 1.0], 1)
+            pre = []
+            for lin in linears[:-1]:
+                pre.append(F.linear(x, lin.weight, lin.bias))
+                x = F.silu(pre[-1])
+            mtw = psi.y_mean + psi.y_std * F.linear(x, linears[-1].weight, linears[-1].bias)
+            c = load_cost_torch(mtw, weights=weights, norm=norm)
+            # d c / d mtw, column by column as load_cost_torch built it: w0 M0 · (1/m)
+            # (reciprocal, then mul), w1 · T / T0 (mul, then div), likewise W.
+            ones = torch.ones_like(c)
+            m = mtw[:, 0]
+            r = m.clamp_min(norm.M_min).reciprocal()
+            g_m = -(ones * (weights[0] * norm.M0)) * (r * r)
+            g_m = torch.where(m >= norm.M_min, g_m, torch.scalar_tensor(0.0, dtype=g_m.dtype))
+            g_t = (ones / norm.T0) * weights[1]
+            g_w = (ones / norm.W0) * weights[2]
+            g = torch.stack([g_m, g_t, g_w], 1) * psi.y_std
+            g = g.mm(linears[-1].weight)
+            for lin, z in zip(linears[-2::-1], pre[::-1], strict=True):
+                g = silu_backward(g, z).mm(lin.weight)
+            g = g[:, code.shape[1]:] * 2.0
+        return c.numpy(), mtw.numpy(), g.numpy()
+
+    return cost_grad
+
+
 def optimal_action(
     head, code: torch.Tensor, *, weights=WEIGHTS, norm: Normalisation = NORMALISATION,
     a0=A_LOAD_INITIAL, eta: float = ETA, max_iter: int = MAX_ITER, patience: int = PATIENCE,
-    tol: float = TOL,
+    tol: float = TOL, cost_grad=None,
 ) -> OptimalAction:
     """Eq. (10) for codes [B, C]: ``head(code, a_load [B, 4]) → (M, T, W) [B, 3]`` (ψ's MLP).
 
-    Returns the lowest-cost action each row visited (projected descent with a fixed
-    step can overshoot; the best point seen is the one to execute).
+    ``cost_grad`` (default ``autograd_cost_grad(head)``) gives each step's cost and
+    gradient; :func:`psi_cost_grad` is the fast one for ψ. Returns the lowest-cost
+    action each row visited (projected descent with a fixed step can overshoot;
+    the best point seen is the one to execute).
     """
+    if cost_grad is None:
+        cost_grad = autograd_cost_grad(head)
     code = code.detach()
     b = code.shape[0]
     dt = np.float32 if code.dtype == torch.float32 else np.float64
@@ -73,11 +141,7 @@ def optimal_action(
     for _ in range(max_iter):
         if len(idx) == 0:
             break
-        a_req = torch.from_numpy(a).requires_grad_(True)
-        mtw = head(code_act, a_req)
-        c = load_cost_torch(mtw, weights=weights, norm=norm)
-        (g,) = torch.autograd.grad(c.sum(), a_req)
-        c, mtw, g = c.detach().numpy(), mtw.detach().numpy(), g.numpy()
+        c, mtw, g = cost_grad(code_act, a, weights, norm)
         better = c < best_c[idx]
         rows = idx[better]
         best_c[rows], best_a[rows], best_mtw[rows] = c[better], a[better], mtw[better]

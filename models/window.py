@@ -18,6 +18,7 @@ Where the dig point sits:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -83,9 +84,10 @@ def replace(
     """Write a predicted local window [n, n] (metres) back into the heightfield at ``pose``.
 
     Only the *change* against the current window is resampled onto the global
-    grid, so an unchanged window leaves the map exactly as it was and detail finer
-    than the window's resampling survives. The global change is corrected to the
-    window's volume change, then heights are clipped at the ground.
+    grid (the window's :func:`footprint`), so an unchanged window leaves the map
+    exactly as it was and detail finer than the window's resampling survives. The
+    global change is corrected to the window's volume change, then heights are
+    clipped at the ground.
     """
     pose = check_pose(hf, pose)
     window = np.asarray(window, dtype=np.float32)
@@ -96,10 +98,14 @@ def replace(
     delta_local = window - cutout(hf, pose, spec)
     if not delta_local.any():
         return hf
-    m = cv2.invertAffineTransform(_local_to_pixel(hf, pose, spec))
-    ny, nx = hf.shape
+    m_to_window = cv2.invertAffineTransform(_local_to_pixel(hf, pose, spec))
+    iy0, iy1, ix0, ix1 = footprint(hf, pose, spec)
+    # Resample onto the window's footprint only (a loading changes a few m² of a map
+    # of ~600 m²): the map's pixel (ix0 + X, iy0 + Y) is the box's pixel (X, Y).
+    m_box = m_to_window.copy()
+    m_box[:, 2] += m_to_window[:, 0] * ix0 + m_to_window[:, 1] * iy0
     delta = cv2.warpAffine(
-        delta_local, m, (nx, ny),
+        delta_local, m_box, (ix1 - ix0, iy1 - iy0),
         flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0,
     ).astype(np.float64)
@@ -107,4 +113,28 @@ def replace(
     mag = np.abs(delta)
     if mag.sum() > 0:
         delta += (want - delta.sum()) * mag / mag.sum()
-    return hf.with_z(np.maximum(hf.z + delta, 0.0).astype(np.float32))
+    z = np.array(hf.z, dtype=np.float32)
+    z[iy0:iy1, ix0:ix1] = np.maximum(z[iy0:iy1, ix0:ix1] + delta, 0.0)
+    return hf.with_z(z)
+
+
+def footprint(hf: Heightfield, pose, spec: WindowSpec = PHI_WINDOW, *,
+              margin: float | None = None) -> tuple[int, int, int, int]:
+    """Index box (iy0, iy1, ix0, ix1) of the map cells within ``margin`` metres of the
+    window at ``pose``, clipped to the map.
+
+    The default margin is the reach of bilinear resampling: one window cell past
+    the window's edge, and one map cell more for the cell centres.
+    """
+    x, y, th = check_pose(hf, pose)
+    m = spec.cell + hf.cell if margin is None else margin
+    c, s = math.cos(th), math.sin(th)
+    us, vs = (-spec.back, spec.side - spec.back), (-spec.side / 2, spec.side / 2)
+    wx = [x + u * c - v * s for u in us for v in vs]
+    wy = [y + u * s + v * c for u in us for v in vs]
+    ny, nx = hf.shape
+    ix0 = max(int(math.floor((min(wx) - m - hf.origin[0]) / hf.cell)), 0)
+    ix1 = min(int(math.ceil((max(wx) + m - hf.origin[0]) / hf.cell)) + 1, nx)
+    iy0 = max(int(math.floor((min(wy) - m - hf.origin[1]) / hf.cell)), 0)
+    iy1 = min(int(math.ceil((max(wy) + m - hf.origin[1]) / hf.cell)) + 1, ny)
+    return iy0, iy1, ix0, ix1

@@ -1,9 +1,12 @@
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
 from models.networks import Psi
 from models.optimal_action import MAX_ITER, load_cost_torch, optimal_action
+from models.scenario import NORMALISATION as NORM
 from models.scenario import load_cost
 
 
@@ -74,3 +77,40 @@ def test_never_worse_than_the_start(psi):
         start = load_cost_torch(psi.head(code, torch.tensor([[1.0, 0.0, 0.5, 0.5]] * 16)))
     res = optimal_action(psi.head, code)
     assert (res.cost <= start.numpy() + 1e-6).all()
+
+
+@pytest.mark.parametrize("weights", [(2.0, 1.0, 1.0), (2.0, 1.0, 4.0), (2.0, 4.0, 1.0)])
+def test_written_out_gradient_is_autograd_bit_for_bit(weights):
+    from models.neural import NeuralWorldModel
+    from models.optimal_action import autograd_cost_grad, psi_cost_grad
+
+    psi = NeuralWorldModel.load().psi
+    rng = np.random.default_rng(7)
+    # M_min raised so that some rows sit on the clamp (zero mass gradient) and some not.
+    norm = dataclasses.replace(NORM, M_min=3000.0)
+    clamped = 0
+    for b in (1, 5, 64, 200):
+        h = rng.uniform(0.0, 3.0, (b, 36, 36)).astype(np.float32) * rng.uniform(0.0, 1.5, (b, 1, 1))
+        with torch.no_grad():
+            code = psi.encode(torch.from_numpy(h.astype(np.float32)))
+        a = rng.uniform(-0.2, 1.2, (b, 4)).clip(0.0, 1.0).astype(np.float32)
+        for nm in (NORM, norm):
+            want = autograd_cost_grad(psi.head)(code, a, weights, nm)
+            got = psi_cost_grad(psi)(code, a, weights, nm)
+            for w, g in zip(want, got, strict=True):
+                assert w.dtype == g.dtype and np.array_equal(w, g)
+            clamped += int((got[1][:, 0] < nm.M_min).sum())
+    assert 0 < clamped < 270
+    res_auto = optimal_action(psi.head, code, weights=weights)
+    res_fast = optimal_action(psi.head, code, weights=weights, cost_grad=psi_cost_grad(psi))
+    assert np.array_equal(res_auto.a_load, res_fast.a_load)
+    assert np.array_equal(res_auto.iterations, res_fast.iterations)
+
+
+def test_written_out_gradient_refuses_another_head():
+    from models.optimal_action import psi_cost_grad
+
+    psi = Psi()
+    psi.mlp = torch.nn.Sequential(torch.nn.Linear(68, 3), torch.nn.Tanh(), torch.nn.Linear(3, 3))
+    with pytest.raises(TypeError, match="Linear, SiLU"):
+        psi_cost_grad(psi)

@@ -51,3 +51,41 @@ def test_replace_refuses_bad_windows(pile):
     bad[3, 3] = np.nan
     with pytest.raises(ValueError, match="non-finite"):
         replace(pile, pose, bad)
+
+
+def _replace_on_the_whole_map(hf, pose, window, spec=PHI_WINDOW):
+    """The reference: the change resampled onto every cell of the map."""
+    import cv2
+
+    from models.window import _local_to_pixel
+
+    delta_local = window - cutout(hf, pose, spec)
+    m = cv2.invertAffineTransform(_local_to_pixel(hf, pose, spec))
+    ny, nx = hf.shape
+    delta = cv2.warpAffine(delta_local, m, (nx, ny),
+                           flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                           borderMode=cv2.BORDER_CONSTANT, borderValue=0.0).astype(np.float64)
+    want = float(delta_local.sum(dtype=np.float64)) * spec.cell**2 / hf.cell**2
+    mag = np.abs(delta)
+    delta += (want - delta.sum()) * mag / mag.sum()
+    return np.maximum(hf.z + delta, 0.0).astype(np.float32), delta
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_replace_on_the_footprint_equals_the_whole_map(seed):
+    from models.window import footprint
+
+    hf = reference_pile(seed)
+    rng = np.random.default_rng(seed)
+    for pose in listup(hf)[::3]:
+        w = cutout(hf, pose, PHI_WINDOW)
+        w2 = np.maximum(w - rng.uniform(0.0, 0.4, w.shape).astype(np.float32), 0.0)
+        want, delta = _replace_on_the_whole_map(hf, pose, w2)
+        iy0, iy1, ix0, ix1 = footprint(hf, pose)
+        outside = np.ones(hf.shape, bool)
+        outside[iy0:iy1, ix0:ix1] = False
+        assert not delta[outside].any()  # the box holds every changed cell
+        got = replace(hf, pose, w2)
+        # Not guaranteed bit for bit (the box's translation is rounded anew, and its
+        # sums run in another order), but measured equal on every pose of piles 0-5.
+        assert np.abs(got.z - want).max() <= 1e-6
