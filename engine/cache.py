@@ -51,6 +51,13 @@ class _Packed:
         return len(self.data)
 
 
+def _children_codec():
+    """The Zarr codec of stored pile states: the memory cache's Blosc LZ4 + byte shuffle."""
+    from zarr.codecs import BloscCodec
+
+    return BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
+
+
 def _codec():
     global _CODEC
     if _CODEC is None:
@@ -333,8 +340,15 @@ class StateCache:
         node = self._root[group]
         if group == "children":
             stack = np.stack([d for _, d in items])
+            # One shard file per segment, one LZ4 chunk per state inside it: writing a
+            # chunk file per state (mkdir, temp file, rename; Zstd) cost the driver
+            # ~2.3 ms of CPU a state, this ~0.7 ms, and the workers' pinned cores are
+            # the ones the driver's CPU is taken from. A read costs ~0.5 ms more (the
+            # shard's index), and reads are ~5x fewer than writes (docs/engine.md).
             arr = node.create_array(name, shape=stack.shape, dtype=stack.dtype,
-                                    chunks=(1, *stack.shape[1:]), overwrite=True)
+                                    chunks=(1, *stack.shape[1:]), shards=stack.shape,
+                                    compressors=_children_codec(),
+                                    config={"write_empty_chunks": True}, overwrite=True)
             arr[...] = stack
             spans = [(i, i + 1) for i in range(len(items))]
         else:
