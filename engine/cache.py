@@ -38,7 +38,7 @@ class _Packed:
 
     A pile map is mostly flat ground: a state packs ~4.6× smaller in 0.1 ms and
     unpacks in 0.03 ms, so the same memory budget holds ~4× the states, and a read
-    that would otherwise go to disk (≈ 1.2 ms through Zarr) stays in memory. Used
+    that would otherwise go to disk (≈ 1.2–2 ms through Zarr) stays in memory. Used
     once the budget is full (the 390-search study: 92,646 reads from Zarr → 22,790).
     """
 
