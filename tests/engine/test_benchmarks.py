@@ -29,3 +29,22 @@ def test_engine_benchmark():
     r = bench("bench_engine.py", "--quick", "--model", "oracle")
     assert r.returncode == 0, r.stderr
     assert "serial evaluator" in r.stdout and "peak memory" in r.stdout
+
+
+def test_action_headroom_example(tmp_path):
+    """The ceiling script of docs/world-model.md runs and reports shares in [0, 1]."""
+    import json
+
+    out = tmp_path / "headroom.json"
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "action_headroom.py"),
+                        "--poses", "2", "--samples", "3", "--workers", "1", "--json", str(out)],
+                       capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(out.read_text())
+    assert got["poses"] == 2 and got["samples"] == 3
+    assert len(got["results"]) == 15  # 3 radii × (3 linear steps, quadratic, best sample)
+    for v in got["results"].values():
+        assert v["beats_initial"] in (0.0, 0.5, 1.0)  # a share of two poses
+        assert abs(v["mean_relative_gain"]) < 0.5
+    assert "best sample R=0.05" in r.stdout  # the table printed
