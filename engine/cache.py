@@ -6,9 +6,10 @@ settings (for evaluations), or the state, pose and action (for expansions).
 So shared subtrees, a chosen child's rollout reused next cycle, transposed
 action orders and whole depth sweeps all land on the same entries.
 
-On disk every entry is one small Zarr array whose attributes hold the SHA-256
-of its bytes; a read that fails or does not match is reported and treated as a
-miss (the caller recomputes and overwrites), never used.
+On disk, entries are written in segments (one Zarr array per round and kind),
+and ``index.jsonl`` holds each entry's place and the SHA-256 of its bytes; a
+read that fails or does not match is reported and treated as a miss (the
+caller recomputes and overwrites), never used.
 """
 
 from __future__ import annotations
@@ -109,12 +110,34 @@ def state_hash(hf) -> str:
     known = getattr(hf, "__dict__", {}).get("_content_hash")
     if known is not None:
         return known
-    h = hashlib.sha256(hf.z.tobytes())
-    h.update(repr((hf.z.shape, hf.origin, hf.cell)).encode())
-    digest = h.hexdigest()
-    if not hf.z.flags.writeable:
-        object.__setattr__(hf, "_content_hash", digest)
-    return digest
+    return _hash_state(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))[0]
+
+
+def _hash_state(hf, base) -> tuple[str, str]:
+    """(state hash, stored-entry checksum) of ``hf`` from ``base``, SHA-256 of its heights.
+
+    Both hashes start with the heights' bytes, so one pass over them serves both:
+    the driver hashes every new pile state once for its key and once more for the
+    checksum it is stored with (~0.3 ms each), and its CPU is the workers' on a
+    2-core machine. The checksum equals ``_digest(hf.z)``, so stores stay readable.
+    """
+    z = hf.z
+    key, check = base.copy(), base
+    key.update(repr((z.shape, hf.origin, hf.cell)).encode())
+    check.update(repr((z.dtype.str, z.shape)).encode())
+    out = key.hexdigest(), check.hexdigest()
+    if not z.flags.writeable:
+        object.__setattr__(hf, "_content_hash", out[0])
+        object.__setattr__(hf, "_entry_digest", out[1])
+    return out
+
+
+def _entry_digest(hf) -> str:
+    """``_digest(hf.z)``, remembered beside the state hash (see :func:`_hash_state`)."""
+    known = getattr(hf, "__dict__", {}).get("_entry_digest")
+    if known is not None:
+        return known
+    return _hash_state(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))[1]
 
 
 def eval_key(state: str, model_id: str, vturn_id: str, settings: Settings) -> str:
@@ -206,10 +229,14 @@ class StateCache:
             return None
         from models.heightfield import Heightfield
 
-        return Heightfield(hit[0], like.origin, like.cell)
+        hf = Heightfield(hit[0], like.origin, like.cell)
+        base = hit[1].get("sha256")
+        if base is not None:  # read from disk: the checksum's pass also gives the state hash
+            _hash_state(hf, base.copy())
+        return hf
 
     def put_child(self, key: str, hf) -> None:
-        self._put("children", key, hf.z, {})
+        self._put("children", key, hf.z, {}, digest=_entry_digest(hf))
 
     def flush(self, *, wait: bool = True) -> None:
         """Write the entries put since the last flush to disk (one segment per kind).
@@ -284,11 +311,17 @@ class StateCache:
 
     def _read(self, group: str, key: str, entry: dict):
         try:
+            attrs = {}
             if group == "children":
-                data = np.asarray(self._segment(group, entry["s"])[entry["a"]])
+                data = np.ascontiguousarray(self._segment(group, entry["s"])[entry["a"]])
+                # kept so that get_child can finish the state hash from the same pass
+                attrs["sha256"] = base = hashlib.sha256(data)
+                check = base.copy()
+                check.update(repr((data.dtype.str, data.shape)).encode())
+                ok = entry["h"] == check.hexdigest()
             else:
                 data = self._rows(entry["s"])[entry["a"] : entry["b"]]
-            ok = entry["h"] == _digest(data)
+                ok = entry["h"] == _digest(data)
             why = "checksum mismatch"
         except Exception as exc:  # a damaged entry can fail in many ways; none is usable
             ok, data, why = False, None, repr(exc)
@@ -297,7 +330,7 @@ class StateCache:
             log.warning("cache entry %s/%s is corrupt (%s); recomputing it", group, key[:12], why)
             self._index.pop(group + "/" + key, None)
             return None
-        return data, {}
+        return data, attrs
 
     def _segment(self, group: str, name: str):
         """The open Zarr array of a segment. Opening one reads and parses its metadata
@@ -329,17 +362,19 @@ class StateCache:
             self._decoded.move_to_end(name)
         return rows
 
-    def _put(self, group: str, key: str, data: np.ndarray, attrs: dict) -> None:
+    def _put(self, group: str, key: str, data: np.ndarray, attrs: dict, *,
+             digest: str | None = None) -> None:
+        """``digest``: ``_digest(data)`` if the caller has it already."""
         data = np.ascontiguousarray(data)
         self._remember(group + "/" + key, (data, attrs))
         if self._root is not None:
-            self._pending[group].append((key, data))
+            self._pending[group].append((key, data, digest))
             self.stats.writes += 1
 
     def _write_segment(self, group: str, name: str, items: list) -> list[dict]:
         node = self._root[group]
         if group == "children":
-            stack = np.stack([d for _, d in items])
+            stack = np.stack([d for _, d, _ in items])
             # One shard file per segment, one LZ4 chunk per state inside it: writing a
             # chunk file per state (mkdir, temp file, rename; Zstd) cost the driver
             # ~2.3 ms of CPU a state, this ~0.7 ms, and the workers' pinned cores are
@@ -352,16 +387,17 @@ class StateCache:
             arr[...] = stack
             spans = [(i, i + 1) for i in range(len(items))]
         else:
-            rows = np.concatenate([d for _, d in items]).reshape(-1, 14)
+            rows = np.concatenate([d for _, d, _ in items]).reshape(-1, 14)
             arr = node.create_array(name, shape=rows.shape, dtype=rows.dtype,
                                     chunks=(max(len(rows), 1), 14), overwrite=True)
             arr[...] = rows
             at, spans = 0, []
-            for _, d in items:
+            for _, d, _ in items:
                 spans.append((at, at + len(d)))
                 at += len(d)
-        return [{"k": group + "/" + k, "s": name, "a": a, "b": b, "h": _digest(d)}
-                for (k, d), (a, b) in zip(items, spans, strict=True)]
+        return [{"k": group + "/" + k, "s": name, "a": a, "b": b,
+                 "h": _digest(d) if h is None else h}
+                for (k, d, h), (a, b) in zip(items, spans, strict=True)]
 
     def _remember(self, mk: str, value: tuple) -> None:
         if self._compress and mk.startswith("children/"):

@@ -46,3 +46,27 @@ def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
     removed, used = prune(tmp_path / "c.zarr", 1)
     assert removed == 2 and used < 10_000  # both segments; the index and metadata remain
     assert StateCache(tmp_path / "c.zarr").get_eval("e" * 64) is None
+
+
+def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
+    """A state's key and its stored checksum come from one SHA-256 pass (engine.cache
+    ._hash_state): both must equal what separate passes give, so stores written
+    before stay readable and a state read from disk keeps its key."""
+    from engine.cache import _digest
+    from models.heightfield import Heightfield
+
+    hf = reference_pile(2)
+    fresh = Heightfield(np.array(hf.z), hf.origin, hf.cell)  # nothing remembered yet
+    cache = StateCache(tmp_path / "c.zarr")
+    cache.put_child("a" * 64, fresh)
+    cache.flush()
+    line = (tmp_path / "c.zarr" / "index.jsonl").read_text().splitlines()[0]
+    assert f'"h": "{_digest(hf.z)}"' in line
+    again = StateCache(tmp_path / "c.zarr").get_child("a" * 64, hf)
+    assert "_content_hash" in again.__dict__  # finished from the checksum's pass
+    import hashlib
+
+    key = hashlib.sha256(hf.z.tobytes() + repr((hf.z.shape, hf.origin, hf.cell)).encode())
+    check = hashlib.sha256(hf.z.tobytes() + repr((hf.z.dtype.str, hf.z.shape)).encode())
+    assert again.__dict__["_content_hash"] == state_hash(fresh) == key.hexdigest()
+    assert _digest(hf.z) == check.hexdigest()
