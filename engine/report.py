@@ -312,20 +312,27 @@ def _wall_clock(folder, recs) -> list[str]:
     jobs = [json.loads(p.read_text()) for p in Path(folder).rglob("job.json")]
     # a rerun that reused finished searches keeps the runs that computed them
     runs = [r for j in jobs for r in (*j.get("previous_runs", []), j)]
-    wall = sum(r.get("total_wall_clock_s", r["wall_clock_s"]) for r in runs)
+    # a run that reused every search computed nothing and started no workers: count it
+    # apart, so the wall-clock and the worker count are those of the runs that computed
+    idle = [r for r in runs if r.get("reused_searches", 0) >= len(r.get("searches", [None]))]
+    busy = [r for r in runs if r not in idle] or runs
+    wall = sum(r.get("total_wall_clock_s", r["wall_clock_s"]) for r in busy)
     req = sum(r["predictions"]["requested"] for r in recs)
     comp = sum(r["predictions"]["computed"] for r in recs)
     paper = req * PAPER_MS_PER_PREDICTION / 1e3
-    machines = {json.dumps(j["machine"], sort_keys=True) for j in jobs if "machine" in j}
+    machines = {json.dumps(r["machine"], sort_keys=True) for r in busy if "machine" in r}
     where = "; ".join(
         f"{m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB, Python {m['python']}"
         for m in map(json.loads, sorted(machines))) or "not recorded"
-    workers = sorted({len(j.get("workers", [])) for j in jobs})
+    workers = sorted({len(r.get("workers", [])) for r in busy})
+    reruns = "" if not idle or busy is runs else (
+        f" {len(idle)} later run(s) reused every search and computed nothing "
+        f"({sum(r.get('total_wall_clock_s', r['wall_clock_s']) for r in idle):.1f} s).")
     return ["## Wall-clock\n\n",
             f"Machine: {where}; Ray workers: {', '.join(map(str, workers))}.\n\n"
-            f"Wall-clock of the job(s), start to results written (sum over {len(runs)} "
-            f"run(s) of {len(jobs)} job(s)): "
+            f"Wall-clock of the job(s), start to results written (sum over the {len(busy)} "
+            f"run(s) of {len(jobs)} job(s) that computed): "
             f"{wall:.1f} s for {req} "
             f"requested predictions ({comp} computed). At the paper's {PAPER_MS_PER_PREDICTION} "
             f"ms per prediction, serial, the same requests would take {paper:.0f} s "
-            f"({paper / 3600:.1f} h).\n" if math.isfinite(wall) else ""]
+            f"({paper / 3600:.1f} h).{reruns}\n" if math.isfinite(wall) else ""]

@@ -67,6 +67,11 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         if key not in piles:
             piles[key] = key.load()
         spec.scenario.check(piles[key])
+    if address is not None and workers != 0:
+        from workers.pool import check_reachable
+
+        # before the V-turn table, which a non-default receiver builds into OUT/
+        check_reachable(address)
     first = job.searches[0].scenario
     model = model if model is not None else load_model(job.model)
     vturn = vturn_table_for(first, out / "vturn_cache", progress=progress)

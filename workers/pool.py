@@ -31,7 +31,7 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
                  object_store_memory=_object_store_bytes(),
                  include_dashboard=False, log_to_driver=False, logging_level="ERROR")
         return
-    _check_reachable(address)
+    check_reachable(address)
     try:
         ray.init(address=address, log_to_driver=False, logging_level="ERROR")
     except (ConnectionError, RuntimeError, ValueError) as exc:
@@ -57,7 +57,7 @@ def _object_store_bytes() -> int:
     return value << 20
 
 
-def _check_reachable(address: str, timeout: float = 3.0) -> None:
+def check_reachable(address: str, timeout: float = 3.0) -> None:
     """Fail fast on a host:port nobody listens on (ray.init would retry for minutes)."""
     import socket
 

@@ -252,7 +252,10 @@ def test_bad_job_files_fail_before_any_work(tmp_path, text, message):
 
 
 def test_unreachable_address_is_a_clear_error(tmp_path):
-    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+    # A receiver off the shipped table's: the check must come before building its table
+    # into OUT/vturn_cache (minutes, and files left behind).
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n'
+                                       'receiver = [-12.0, -3.5, -30.0]\n')
     r = wlplan("run", "job.toml", "--out", "out", "--address", "127.0.0.1:9", cwd=tmp_path)
     assert r.returncode == 2 and "cannot reach a Ray cluster" in r.stderr
     assert not Path(tmp_path / "out").exists()

@@ -50,6 +50,10 @@ def test_wall_clock_counts_the_runs_that_computed_reused_results(tmp_path):
     rerun = json.loads((out / "job.json").read_text())
     assert rerun["reused_searches"] == 1
     text = write_report(out, tmp_path / "report").read_text()
-    wall = re.search(r"sum over 2 run\(s\) of 1 job\(s\)\): ([0-9.]+) s", text)
-    assert wall and float(wall.group(1)) == pytest.approx(first + rerun["total_wall_clock_s"],
-                                                          abs=0.1)
+    # the rerun computed nothing: the wall-clock is the first run's, the rerun is named apart
+    wall = re.search(r"sum over the 1 run\(s\) of 1 job\(s\) that computed\): ([0-9.]+) s",
+                     text)
+    assert wall and float(wall.group(1)) == pytest.approx(first, abs=0.1)
+    again = re.search(r"1 later run\(s\) reused every search and computed nothing "
+                      r"\(([0-9.]+) s\)", text)
+    assert again and float(again.group(1)) == pytest.approx(rerun["total_wall_clock_s"], abs=0.1)
