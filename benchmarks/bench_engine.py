@@ -9,7 +9,7 @@
 Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
-(Ray's raylet, GCS, object store and workers), sampled every 0.2 s. PSS splits
+(Ray's raylet, GCS, object store and workers), sampled once a second. PSS splits
 shared pages between the processes that map them; the earlier per-process peak
 RSS counted the object store and torch's libraries once per process. ``--quick`` shrinks both to a
 smoke test (N = 2, two piles) so the test suite can run this script.

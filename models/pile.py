@@ -12,7 +12,7 @@ from models.scenario import MAP_X, MAP_Y
 
 # Pile body: a trapezoidal prism with its long axis along x and its front face
 # toward -y (SPEC §2). The toe rectangle extends beyond the dig region on both
-# sides so the face inside the region is straight; the left end (x = -9 m) gives
+# sides so the face inside the region is straight; the left end (toe at x = -6 m) gives
 # the pile corners that tests and users can dig at.
 PILE_HEIGHT = 1.8  # m (SPEC §2)
 FACE_ANGLE_DEG = 30.0  # degrees, all four faces (SPEC §2 fixes the front one)

@@ -13,7 +13,8 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
     # Ray's C++ core logs a warning per actor whose constructor arguments live in the object
     # store; the pool holds those references for the actors' lifetime, so it is noise here.
     os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "fatal")
-    host = address.rpartition(":")[0].strip("[]") if address else ""
+    target = resolve_address(address)
+    host = target.rpartition(":")[0].strip("[]") if target else ""
     if address is None or host in ("localhost", "::1") or host.startswith("127."):
         # Must precede `import ray`: Ray then binds (and, for a loopback cluster, dials)
         # 127.0.0.1 only, instead of rewriting it to the host's network address.
@@ -57,12 +58,26 @@ def _object_store_bytes() -> int:
     return value << 20
 
 
+def resolve_address(address: str | None) -> str | None:
+    """``address``, with ``auto`` read as ``RAY_ADDRESS`` where that holds a HOST:PORT.
+
+    Ray resolves ``auto`` the same way; doing it here too lets a loopback
+    ``RAY_ADDRESS`` keep Ray on 127.0.0.1 (otherwise Ray rewrites it to this
+    host's network address) and lets an address nobody listens on fail at once.
+    """
+    env = os.environ.get("RAY_ADDRESS", "").strip()
+    if address == "auto" and env and env != "auto" and "://" not in env:
+        return env
+    return address
+
+
 def check_reachable(address: str, timeout: float = 3.0) -> None:
     """Fail fast on a host:port nobody listens on (ray.init would retry for minutes)."""
     import socket
 
+    address = resolve_address(address)
     if address == "auto" or "://" in address:
-        return  # resolved by Ray itself (RAY_ADDRESS, Ray Client)
+        return  # resolved by Ray itself (a registered local cluster, Ray Client)
     host, _, port = address.rpartition(":")
     if not host or not port.isdigit():
         raise InputError(f"--address must be HOST:PORT, 'auto' or ray://HOST:PORT, got {address!r}")

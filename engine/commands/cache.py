@@ -23,7 +23,7 @@ def run(args) -> int:
         if args.prune_mb < 0:
             raise InputError("--prune-mb must be >= 0")
         removed, used = prune(args.path, int(args.prune_mb * 1e6))
-        print(f"removed {removed} entries; {used / 1e6:.1f} MB left")
+        print(f"removed {removed} segments (the oldest); {used / 1e6:.1f} MB left")
     else:
         print(f"{args.path}: {disk_usage(args.path) / 1e6:.1f} MB")
     return 0

@@ -223,8 +223,9 @@ def test_memory_cache_is_bounded_and_gives_back_exact_states():
         assert np.array_equal(cache.get_child(f"{i:064x}", hf).z, states[i].z)
 
 
-def wlplan(*args, cwd):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+def wlplan(*args, cwd, **extra_env):
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
+               **extra_env)
     return subprocess.run([sys.executable, "-m", "engine.cli", *args], capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=300)
 
@@ -258,4 +259,13 @@ def test_unreachable_address_is_a_clear_error(tmp_path):
                                        'receiver = [-12.0, -3.5, -30.0]\n')
     r = wlplan("run", "job.toml", "--out", "out", "--address", "127.0.0.1:9", cwd=tmp_path)
     assert r.returncode == 2 and "cannot reach a Ray cluster" in r.stderr
+    assert not Path(tmp_path / "out").exists()
+
+
+def test_ray_address_from_the_environment_is_checked_like_address(tmp_path):
+    """Inside `ray job submit` RAY_ADDRESS stands for --address; one nobody listens on
+    fails at once (Ray itself would retry for minutes, on this host's network address)."""
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+    r = wlplan("run", "job.toml", "--out", "out", cwd=tmp_path, RAY_ADDRESS="127.0.0.1:9")
+    assert r.returncode == 2 and "cannot reach a Ray cluster at '127.0.0.1:9'" in r.stderr
     assert not Path(tmp_path / "out").exists()
