@@ -36,8 +36,30 @@ def _serial(model, table, horizon: int, depth: int) -> tuple[float, int]:
 
     ev = SerialEvaluator(model, table)
     t0 = time.perf_counter()
-    run(plan(reference_pile(0), strategy="tree", depth=depth, horizon=horizon), ev)
-    return time.perf_counter() - t0, ev.counters.requested
+    result = run(plan(reference_pile(0), strategy="tree", depth=depth, horizon=horizon), ev)
+    return time.perf_counter() - t0, ev.counters.requested, _plan_of(result.cycles)
+
+
+def _plan_of(cycles) -> list[tuple]:
+    """[(x m, y m, θ rad, a_load ×4)] per cycle, from Cycle objects or result records."""
+    import math
+
+    out = []
+    for c in cycles:
+        if isinstance(c, dict):
+            p = c["dig_pose"]
+            out.append((p["x_m"], p["y_m"], math.radians(p["theta_deg"]), *c["a_load"]))
+        else:
+            out.append((*map(float, c.pose), *map(float, c.a_load)))
+    return out
+
+
+def _same_plan(a: list[tuple], b: list[tuple]) -> bool:
+    """Same decisions: every dig pose and action within 1e-6 (float32 ψ rows differ in
+    the last bits with the batch they are computed in)."""
+    import numpy as np
+
+    return len(a) == len(b) and bool(np.allclose(np.array(a), np.array(b), rtol=0, atol=1e-6))
 
 
 def _descendants(root: int) -> list[int]:
@@ -120,9 +142,10 @@ def _engine(job_dict, model, workers: int, out: Path) -> dict:
     req = sum(r["predictions"]["requested"] for r in recs.values())
     comp = sum(r["predictions"]["computed"] for r in recs.values())
     busy = max(w["busy_s"] for w in summary["workers"])
+    plans = {label: _plan_of(r["cycles"]) for label, r in recs.items()}
     return {"wall": wall, "graph": summary["wall_clock_s"], "requested": req, "computed": comp,
             "searches": len(recs), "mem_mb": mem.peak, "mem_split": mem.at_peak,
-            "hit_rate": 1 - comp / max(req, 1), "busy": busy}
+            "hit_rate": 1 - comp / max(req, 1), "busy": busy, "plans": plans}
 
 
 def main(argv=None) -> int:
@@ -150,9 +173,11 @@ def main(argv=None) -> int:
 
     if args.serial_from:
         t_serial, n_serial = args.serial_from[0], int(args.serial_from[1])
+        serial_plan = None
         print("    (serial figure reused from an earlier run, not re-timed)")
     else:
-        t_serial, n_serial = _serial(model, table, horizon, depth)
+        t_serial, n_serial, serial_plan = _serial(model, table, horizon, depth)
+    wrong = []  # correctness: the engine must make the serial search's decisions
     per_pred = t_serial / max(n_serial, 1)
     print(f"(a) pile 0, tree d={depth}, N={horizon}")
     print(f"    serial evaluator: {t_serial:8.2f} s  {n_serial} predictions "
@@ -167,11 +192,19 @@ def main(argv=None) -> int:
                   f"{r['requested']}, computed {r['computed']} (hit rate "
                   f"{r['hit_rate']:.0%})  speed-up x{t_serial / r['wall']:.1f} end to end, "
                   f"x{t_serial / r['graph']:.1f} job graph")
+            (plan_a,) = r["plans"].values()
+            if serial_plan is not None and not _same_plan(plan_a, serial_plan):
+                wrong.append(f"(a) {workers} worker(s): plan differs from the serial one")
+            if serial_plan is not None and r["requested"] != n_serial:
+                wrong.append(f"(a) {workers} worker(s): {r['requested']} requested predictions, "
+                             f"serial {n_serial}")
         job_b = {"model": args.model, "horizon": horizon,
                  "sweep": [{"piles": piles, "strategies": ["tree"], "depths": depths}]}
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
+        plans_b = {}
         for workers in (1, 2):
             r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}")
+            plans_b[workers] = r["plans"]
             est = r["requested"] * per_pred
             print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
                   f"{r['graph']:.1f} s)  {r['searches']} "
@@ -181,6 +214,14 @@ def main(argv=None) -> int:
                   f"estimate {est:.0f} s (x{est / r['wall']:.0f})")
             split = sorted(r["mem_split"].items(), key=lambda kv: -kv[1])
             print("        memory at peak, MB: " + ", ".join(f"{k} {v:.0f}" for k, v in split))
+        if plans_b[1].keys() != plans_b[2].keys() or not all(
+                _same_plan(plans_b[1][k], plans_b[2][k]) for k in plans_b[1]):
+            wrong.append("(b): 1 and 2 workers planned differently")
+    if wrong:
+        print("FAILED: " + "; ".join(wrong))
+        return 1
+    print("check: every engine plan equals the serial plan (a) and 1 vs 2 workers (b), "
+          "poses and actions within 1e-6")
     return 0
 
 

@@ -3,7 +3,10 @@
     python benchmarks/bench_search.py [--depths 1 4 15] [--model neural|oracle]
 
 Pile 0, N = 15. The paper's figures for the first action: 0.9 s, 43 s and 232 s
-(serial, 73.5 ms per prediction on an i7-8700K + RTX 2070 SUPER).
+(serial, 73.5 ms per prediction on an i7-8700K + RTX 2070 SUPER). "same choice"
+is True where the two evaluators chose the same candidate with the same Q values
+(to 1e-5), the same actions and the same number of requests; the script exits 1
+where they do not.
 """
 
 from __future__ import annotations
@@ -39,16 +42,27 @@ def main(argv=None) -> int:
           f"{platform.python_version()}; world model {model.identity}")
     print(f"{'d':>3} {'serial [s]':>11} {'batched [s]':>12} {'x':>6} {'requested':>10} "
           f"{'computed (batched)':>19} {'same choice':>12}")
+    failed = []
     for d in args.depths:
         out = {}
         for name, cls in (("serial", SerialEvaluator), ("batched", BatchedEvaluator)):
             ev = cls(model, table)
             t0 = time.perf_counter()
             dec = run(decide(hf, strategy="tree", depth=d, remaining=15, settings=Settings()), ev)
-            out[name] = (time.perf_counter() - t0, ev.counters, dec.index)
-        (ts, cs, i_s), (tb, cb, i_b) = out["serial"], out["batched"]
+            out[name] = (time.perf_counter() - t0, ev.counters, dec)
+        (ts, cs, ds), (tb, cb, db) = out["serial"], out["batched"]
+        # Same decision, same look-ahead values (float32 ψ rows differ in the last bits
+        # with the batch they are computed in) and the same number of requests.
+        same = (ds.index == db.index and cs.requested == cb.requested
+                and np.allclose(ds.q, db.q, rtol=1e-5, atol=1e-6)
+                and np.allclose(ds.candidates.a_load, db.candidates.a_load, atol=1e-5))
         print(f"{d:>3} {ts:11.2f} {tb:12.2f} {ts / tb:6.1f} {cs.requested:>10} "
-              f"{cb.computed:>19} {str(i_s == i_b):>12}")
+              f"{cb.computed:>19} {str(same):>12}")
+        if not same:
+            failed.append(d)
+    if failed:
+        print(f"serial and batched disagree at d = {failed}")
+        return 1
     return 0
 
 

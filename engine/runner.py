@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -67,6 +68,14 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         if key not in piles:
             piles[key] = key.load()
         spec.scenario.check(piles[key])
+    cores = os.cpu_count() or 1
+    if address is None and workers is not None and workers > cores:
+        from models.errors import InputError
+
+        # Each worker takes a core; more would only contend, and Ray would start
+        # that many worker processes at once (99 of them brought this box to a halt).
+        raise InputError(f"--workers {workers} is more than this machine's {cores} cores "
+                         "(each worker takes one; use --address for a cluster)")
     if address is not None and workers != 0:
         from workers.pool import check_reachable
 

@@ -269,3 +269,11 @@ def test_ray_address_from_the_environment_is_checked_like_address(tmp_path):
     r = wlplan("run", "job.toml", "--out", "out", cwd=tmp_path, RAY_ADDRESS="127.0.0.1:9")
     assert r.returncode == 2 and "cannot reach a Ray cluster at '127.0.0.1:9'" in r.stderr
     assert not Path(tmp_path / "out").exists()
+
+
+def test_more_workers_than_cores_is_a_clear_error(tmp_path):
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+    n = (os.cpu_count() or 1) + 1
+    r = wlplan("run", "job.toml", "--out", "out", "--workers", str(n), cwd=tmp_path)
+    assert r.returncode == 2 and f"--workers {n} is more than this machine's" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "out").exists()
