@@ -39,7 +39,7 @@ def main(argv=None) -> int:
     piles = [reference_pile(s) for s in range(10)]
     cands = [listup(h) for h in piles]
     simulate(piles[0], cands[0][0], (1.0, 0.0, 0.5, 0.5))  # warm-up / JIT
-    times, masses = [], []
+    times, masses, worst = [], [], 0.0
     for _ in range(args.loadings):
         k = int(rng.integers(10))
         pose = cands[k][int(rng.integers(len(cands[k])))]
@@ -48,6 +48,8 @@ def main(argv=None) -> int:
         r = simulate(piles[k], pose, a)
         times.append(time.perf_counter() - t0)
         masses.append(r.mass)
+        # what is timed must conserve soil (the same bound as tests/models/test_simulator.py)
+        worst = max(worst, abs(r.balance) / (1e-3 * r.volume + 1e-6))
     ms = np.array(times) * 1e3
     path = "numpy" if repose._relax_compiled is None else "numba"
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
@@ -56,7 +58,9 @@ def main(argv=None) -> int:
     print(f"time per loading [ms]: median {statistics.median(ms):.1f}  p90 "
           f"{np.percentile(ms, 90):.1f}  max {ms.max():.1f}   (goal: median <= 20)")
     print(f"mean mass {np.mean(masses) / 1e3:.2f} t")
-    return 0
+    print(f"check: soil conserved in every loading (worst |balance| / (1e-3 V + 1e-6 m³) = "
+          f"{worst:.3f}, must be <= 1): {worst <= 1.0}")
+    return 0 if worst <= 1.0 else 1
 
 
 def _calibration() -> None:

@@ -131,7 +131,23 @@ def main(argv=None) -> int:
         print(f"  miss: {('t1', 'w1', 't2', 'w2')[k]} {rel[i, k]:.1f} % at x={p[0]:.2f} m, "
               f"y={p[1]:.2f} m, theta={math.degrees(p[2]):.1f} deg, "
               f"mass={acc['masses'][i]:.0f} kg")
-    return 0
+    # Correctness, not speed: at the nodes the look-up must give the direct model's values
+    # it was built from (to 1.5e-3, docs/vturn.md), and off the nodes the median.
+    g = table.grid
+    nodes = g.poses()
+    node_mass = np.resize(np.asarray(g.mass), len(nodes))
+    got = np.column_stack(table.lookup(nodes, node_mass))
+    im = np.searchsorted(np.asarray(g.mass), node_mass)
+    ijk = np.unravel_index(np.arange(len(nodes)), g.shape[:3])
+    want = np.column_stack([table.t1[ijk], table.w1[ijk], table.t2[(*ijk, im)],
+                            table.w2[(*ijk, im)]])
+    node_err = float(np.max(np.abs(got - want) / np.abs(want)))
+    ok_nodes = node_err <= 1.5e-3
+    ok_median = args.quick or bool((np.median(rel, axis=0) <= 1.0).all())
+    print(f"check: look-up at all {len(nodes)} nodes equals the direct model's node values "
+          f"(max rel. {node_err:.1e}, must be <= 1.5e-3): {ok_nodes}; medians <= 1 %: "
+          f"{'not checked (--quick grid)' if args.quick else ok_median}")
+    return 0 if ok_nodes and ok_median else 1
 
 
 if __name__ == "__main__":

@@ -85,7 +85,19 @@ def main(argv=None) -> int:
     print(f"phi expansion (with replace + repose)   {n1:10d}   {t / n1 * 1e3:12.3f}")
     t = _time(lambda: model.expand(hs, poses, a), repeats)
     print(f"phi expansion, batched                  {n1:10d}   {t / n1 * 1e3:12.3f}")
-    return 0
+    # What is timed must also be right: batched and one at a time give the same answers
+    # (float32 rows differ in the last bits with the batch they are computed in).
+    batched = model.plan_loads(hs, poses)
+    single = [model.plan_loads([h], p[None]) for h, p in zip(hs, poses, strict=True)]
+    ok_plan = (np.allclose(batched.a_load, np.vstack([s.a_load for s in single]), atol=1e-5)
+               and np.allclose(batched.cost(), np.concatenate([s.cost() for s in single]),
+                               rtol=1e-5))
+    kids = model.expand(hs, poses, a)
+    ok_phi = all(np.allclose(k.z, model.expand([h], p[None], a_[None])[0].z, atol=1e-5)
+                 for k, h, p, a_ in zip(kids, hs, poses, a, strict=True))
+    print(f"check: batched == one at a time (actions, costs to 1e-5): {ok_plan}; "
+          f"phi batched == one at a time (heights to 1e-5 m): {ok_phi}")
+    return 0 if ok_plan and ok_phi else 1
 
 
 if __name__ == "__main__":

@@ -29,6 +29,8 @@ def test_engine_benchmark():
     r = bench("bench_engine.py", "--quick", "--model", "oracle")
     assert r.returncode == 0, r.stderr
     assert "serial evaluator" in r.stdout and "peak memory" in r.stdout
+    # the script compares the engine's plans with the serial plan and exits 1 if they differ
+    assert "check: every engine plan equals the serial plan" in r.stdout
 
 
 def test_action_headroom_example(tmp_path):

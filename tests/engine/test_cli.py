@@ -94,4 +94,4 @@ def test_simulator_benchmark_runs(tmp_path):
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )
     assert r.returncode == 0, r.stderr
-    assert "median" in r.stdout
+    assert "median" in r.stdout and "check: soil conserved in every loading" in r.stdout

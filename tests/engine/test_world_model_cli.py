@@ -69,3 +69,5 @@ def test_world_model_benchmark_runs(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert "ms/candidate" in r.stdout
+    assert "check: batched == one at a time (actions, costs to 1e-5): True; phi batched" \
+        " == one at a time (heights to 1e-5 m): True" in r.stdout

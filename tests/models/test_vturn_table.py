@@ -258,6 +258,7 @@ def test_benchmark_runs_quick():
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "lookup, batch" in r.stdout and "table vs direct" in r.stdout
+    assert "equals the direct model's node values" in r.stdout  # the script's own check
 
 
 def test_build_table_parallel_equals_serial():
