@@ -80,10 +80,8 @@ class SerialEvaluator:
 class BatchedEvaluator(SerialEvaluator):
     """All pairs of a request in one model call; states and expansions memoised by content."""
 
-    def __init__(self, model: WorldModel, vturn: VTurnCosts, *, candidates=candidate_poses,
-                 memo: bool = True):
+    def __init__(self, model: WorldModel, vturn: VTurnCosts, *, candidates=candidate_poses):
         super().__init__(model, vturn, candidates=candidates)
-        self.memo = memo
         self._evals: dict[tuple, Candidates] = {}
         self._children: dict[tuple, Heightfield] = {}
 
@@ -102,8 +100,6 @@ class BatchedEvaluator(SerialEvaluator):
             self.counters.computed += len(r)
         out = [self._evals[k] for k in keys]
         self.counters.requested += sum(len(c) for c in out)
-        if not self.memo:
-            self._evals.clear()
         return out
 
     def expand(self, req: Expand) -> list[Heightfield]:
@@ -121,8 +117,6 @@ class BatchedEvaluator(SerialEvaluator):
         self.counters.expansions_requested += len(keys)
         self.counters.expansions_computed += len(todo)
         out = [self._children[k] for k in keys]
-        if not self.memo:
-            self._children.clear()
         return out
 
 

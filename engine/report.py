@@ -35,13 +35,6 @@ def _is_default(rec) -> bool:
     return list(rec["scenario"]["weights"]) == [2.0, 1.0, 1.0]
 
 
-def _select(recs, **kw):
-    out = []
-    for r in recs:
-        if all((r.get(k) if k != "N" else len(r["cycles"])) == v for k, v in kw.items()):
-            out.append(r)
-    return out
-
 
 def table2(recs: list[dict], horizon: int) -> tuple[str, dict]:
     """Markdown Table 2 (mean over piles, then per pile) and the numbers behind it."""

@@ -264,25 +264,3 @@ def resolve_settings(strategy: str, settings: Settings, nominal_pile: Heightfiel
     i = first_argmin(c.cost("nominal", free))
     return Settings(settings.weights, settings.norm, settings.region,
                     tuple(float(v) for v in c.a_load[i]))
-
-
-def reference_q(
-    evaluate, expand, state: Heightfield, depth: int, remaining: int, settings: Settings
-) -> np.ndarray:
-    """Eq. (Q) the obvious slow way, one candidate and one rollout at a time (for tests).
-
-    ``evaluate(state) -> Candidates`` and ``expand(state, pose, a) -> Heightfield``.
-    """
-    top = evaluate(state)
-    q = top.cost("greedy", settings).copy()
-    for i in range(len(top)):
-        h = expand(state, top.poses[i], top.a_load[i])
-        for level in range(min(depth, remaining) - 1):
-            c = evaluate(h)
-            cost = c.cost("greedy", settings)
-            j = int(np.argmin(cost))
-            q[i] += cost[j]
-            if level < min(depth, remaining) - 2:
-                h = expand(h, c.poses[j], c.a_load[j])
-    return q
-

@@ -381,14 +381,9 @@ def vturn_branches(start, end, *, mags, p: VTurnParams = DEFAULT_PARAMS) -> list
     return paths
 
 
-def vturn_path(start, end, *, mags, p: VTurnParams = DEFAULT_PARAMS) -> VTurnPath:
-    """The optimal V-turn from pose start [3] to pose end [3] (paper §4.2).
-
-    mags = (|C'| at start, at the switch-back, at end), m per unit s. It is the
-    branch (vturn_branches) with the lowest objective.
-    """
-    branches = vturn_branches(start, end, mags=mags, p=p)
-    return min(branches, key=lambda path: path.objective)  # first (lowest sector) on a tie
+def best_branch(branches: list[VTurnPath]) -> VTurnPath:
+    """The branch with the lowest objective; the first (lowest sector) on a tie."""
+    return min(branches, key=lambda path: path.objective)
 
 
 def dump_machine_pose(receiver_pose, p: VTurnParams = DEFAULT_PARAMS) -> np.ndarray:
@@ -406,7 +401,7 @@ def dump_machine_pose(receiver_pose, p: VTurnParams = DEFAULT_PARAMS) -> np.ndar
 def vturn_paths(dig_pose, dump_pose=RECEIVER_POSE, *, p: VTurnParams = DEFAULT_PARAMS):
     """(V-turn-1, V-turn-2) paths: dump → V1 → dig and dig → V2 → dump."""
     b1, b2 = vturn_paths_branches(dig_pose, dump_pose, p=p)
-    return min(b1, key=lambda path: path.objective), min(b2, key=lambda path: path.objective)
+    return best_branch(b1), best_branch(b2)
 
 
 def vturn_paths_branches(dig_pose, dump_pose=RECEIVER_POSE, *,

@@ -70,14 +70,6 @@ def cutout(hf: Heightfield, pose, spec: WindowSpec = PSI_WINDOW) -> np.ndarray:
     )
 
 
-def cutout_batch(hf: Heightfield, poses: np.ndarray, spec: WindowSpec = PSI_WINDOW) -> np.ndarray:
-    """Windows for many poses [B, 3] of one heightfield, [B, n, n] float32."""
-    out = np.empty((len(poses), spec.n, spec.n), np.float32)
-    for b, pose in enumerate(poses):
-        out[b] = cutout(hf, pose, spec)
-    return out
-
-
 def replace(
     hf: Heightfield, pose, window: np.ndarray, spec: WindowSpec = PHI_WINDOW
 ) -> Heightfield:

@@ -25,9 +25,18 @@ def test_simulate_json_balances_volume():
 
 
 def test_simulate_prints_a_table():
+    """The table shows the simulator's own answer for that pose and action."""
+    import math
+
+    from models.pile import reference_pile
+    from models.simulator import simulate
+
     r = wlplan("simulate", "--dig", "0", "1.2", "90", "--action", "0.5", "0.5", "0.5", "0.5")
     assert r.returncode == 0, r.stderr
-    assert "M " in r.stdout and "balance" in r.stdout
+    want = simulate(reference_pile(0), (0.0, 1.2, math.radians(90)), (0.5, 0.5, 0.5, 0.5))
+    assert (f"M {want.mass / 1e3:.3f} t   T {want.time:.2f} s   W {want.work / 1e6:.3f} MJ"
+            in r.stdout)
+    assert f"bucket {want.volume:.4f} m3" in r.stdout and "balance" in r.stdout
 
 
 @pytest.mark.parametrize(

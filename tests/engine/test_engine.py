@@ -184,6 +184,7 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
     from workers.pool import WorkerPool
 
     pool = WorkerPool(MODEL, table, workers=2)
+    pid_before = pool.info()[0]["pid"]
     backend = coord_mod.RayBackend(pool)
     rounds = {"n": 0}
     original = backend.evaluate
@@ -201,8 +202,10 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
     done = c.run({s.label: plan(s.scenario.pile.load(), strategy=s.strategy, depth=s.depth,
                                 horizon=s.scenario.horizon, settings=s.scenario.settings())
                   for s in specs})
+    pid_after = pool.info()[0]["pid"]
     pool.shutdown()
     assert rounds["n"] >= 2
+    assert pid_after != pid_before  # the actor really died and was restarted
     for label, (result, _) in done.items():
         ref = serial[label]
         assert [c.pose.tolist() for c in result.cycles] == [c.pose.tolist() for c in ref.cycles]

@@ -2,11 +2,31 @@ import numpy as np
 import pytest
 
 from engine.evaluators import BatchedEvaluator, SerialEvaluator, run
-from engine.search import Settings, first_argmin, plan, reference_q
+from engine.search import Settings, first_argmin, plan
 from models.errors import InputError
 from tests.engine.fakes import FakeModel, FakeVTurn, K, candidates, empty_pile
 
 S = Settings()
+
+
+def reference_q(evaluate, expand, state, depth: int, remaining: int,
+                settings: Settings) -> np.ndarray:
+    """Eq. (Q) the obvious slow way, one candidate and one rollout at a time (the test oracle).
+
+    ``evaluate(state) -> Candidates`` and ``expand(state, pose, a) -> Heightfield``.
+    """
+    top = evaluate(state)
+    q = top.cost("greedy", settings).copy()
+    for i in range(len(top)):
+        h = expand(state, top.poses[i], top.a_load[i])
+        for level in range(min(depth, remaining) - 1):
+            c = evaluate(h)
+            cost = c.cost("greedy", settings)
+            j = int(np.argmin(cost))
+            q[i] += cost[j]
+            if level < min(depth, remaining) - 2:
+                h = expand(h, c.poses[j], c.a_load[j])
+    return q
 
 
 def evaluator(model, vturn=None, cls=BatchedEvaluator):
@@ -132,3 +152,26 @@ def test_requested_predictions_follow_the_greedy_rollout_count(depth, horizon):
 def test_bad_search_knobs(kw, message):
     with pytest.raises(InputError, match=message):
         run(plan(empty_pile(), **kw), evaluator(FakeModel(0)))
+
+
+def test_candidate_costs_by_hand():
+    """The strategies' one-step costs (paper §4.4) for one candidate, written out with the
+    paper's characteristic values M0 = 64.4 t / 15, T0 = 694 s / 15, W0 = 15.5 MJ / 15
+    and the 5 s dump, independently of Candidates.performance."""
+    from engine.search import Candidates
+
+    c = Candidates(poses=np.zeros((2, 3)), a_load=np.zeros((2, 4)),
+                   load=np.array([[4000.0, 10.0, 1.0e6], [10.0, 8.0, 0.5e6]]),
+                   vturn=np.array([[15.0, 0.15e6, 16.0, 0.16e6], [12.0, 0.1e6, 13.0, 0.1e6]]))
+    m0, t0, w0 = 64_400.0 / 15, 694.0 / 15, 15.5e6 / 15
+    w = (2.0, 1.0, 4.0)
+    s = Settings(weights=w)
+    load = [w[0] * m0 / 4000.0 + w[1] * 10.0 / t0 + w[2] * 1.0e6 / w0,
+            w[0] * m0 / 50.0 + w[1] * 8.0 / t0 + w[2] * 0.5e6 / w0]  # 10 kg: M_min = 50 kg
+    vturn = [w[1] * (15.0 + 16.0) / t0 + w[2] * 0.31e6 / w0,
+             w[1] * (12.0 + 13.0) / t0 + w[2] * 0.2e6 / w0]
+    dump = w[1] * 5.0 / t0
+    np.testing.assert_allclose(c.cost("max-loading", s), load, rtol=1e-12)
+    np.testing.assert_allclose(c.cost("nominal", s), vturn, rtol=1e-12)
+    np.testing.assert_allclose(c.cost("greedy", s),
+                               np.add(np.add(load, vturn), dump), rtol=1e-12)

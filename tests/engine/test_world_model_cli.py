@@ -35,13 +35,22 @@ def test_dataset_train_eval_model_round_trip(tmp_path):
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["accuracy"]["n"] == 6 and len(out["rollout"]["steps"]) == 2
-    assert 0.0 <= out["optimal_action"]["beats_initial"] <= 1.0
+    act = out["optimal_action"]
+    assert act["n"] == 6 and (act["beats_initial"] * 6) == pytest.approx(
+        round(act["beats_initial"] * 6))  # a share of the six poses
+    assert act["not_worse"] >= act["beats_initial"]  # beating implies not worse
 
 
 def test_eval_model_prints_a_table():
+    """The table shows the numbers the same command gives as JSON (same seed, same draws)."""
     r = wlplan("eval-model", "--samples", "4", "--rollout", "0")
     assert r.returncode == 0, r.stderr
-    assert "psi relative error" in r.stdout and "optimal action" in r.stdout
+    j = wlplan("eval-model", "--samples", "4", "--rollout", "0", "--json")
+    assert j.returncode == 0, j.stderr
+    out = json.loads(j.stdout)
+    e = out["accuracy"]["psi_rel_error"]
+    assert f"M {e['M']:.2%}   T {e['T']:.2%}   W {e['W']:.2%}" in r.stdout
+    assert f"on {out['optimal_action']['beats_initial']:.0%} of 4 poses" in r.stdout
 
 
 @pytest.mark.parametrize(

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import models.repose as repose
 from models.errors import InputError
 from models.heightfield import Heightfield
 from models.listup import listup
@@ -21,6 +22,11 @@ TAN_REPOSE = math.tan(math.radians(32.0))
 @functools.cache
 def pile(seed):
     return reference_pile(seed)
+
+
+# Without Numba, relax *is* relax_numpy: comparing them would test nothing.
+_NEEDS_NUMBA = pytest.mark.skipif(repose._relax_compiled is None,
+                                  reason="Numba not installed: one relaxation path only")
 
 
 def cost(r):
@@ -166,6 +172,7 @@ def test_nan_or_misshapen_heightfields_never_reach_the_simulator():
         Heightfield(z[0], pile(0).origin)
 
 
+@_NEEDS_NUMBA
 def test_compiled_and_numpy_relaxation_agree_on_a_local_collapse():
     # A steep mound on a wide repose-stable slope: after the first sweeps only a small
     # front still moves, so both paths shrink their sweep to it, and must agree exactly.
@@ -179,6 +186,7 @@ def test_compiled_and_numpy_relaxation_agree_on_a_local_collapse():
     assert max_slope(a, cell=0.1).max() <= TAN_REPOSE + 0.011
 
 
+@_NEEDS_NUMBA
 def test_compiled_and_numpy_relaxation_agree():
     rng = np.random.default_rng(0)
     z = np.maximum(rng.normal(0.5, 0.6, size=(40, 50)), 0.0)

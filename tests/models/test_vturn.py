@@ -1,5 +1,6 @@
 """V-turn model (paper §4.2): spline conditions, switch-back boxes, dynamics sanity."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -18,6 +19,7 @@ from models.vturn import (
     _objective,
     _powell,
     _search_arrays,
+    best_branch,
     dump_machine_pose,
     leg_profile,
     leg_time_work,
@@ -25,7 +27,8 @@ from models.vturn import (
     spline_control_points,
     vturn_branches,
     vturn_cost,
-    vturn_path,
+    vturn_paths,
+    vturn_paths_branches,
 )
 
 P = DEFAULT_PARAMS
@@ -197,7 +200,13 @@ def test_vturn_is_the_best_branch_and_branches_keep_their_sectors():
     dig = np.array([-5.0, 2.0, math.radians(62)])  # two V shapes nearly tie here
     branches = vturn_branches(DUMP, dig, mags=V1_MAGS)
     assert [b.sector for b in branches] == list(range(P.sectors))
-    assert vturn_path(DUMP, dig, mags=V1_MAGS).objective == min(b.objective for b in branches)
+    # What the model uses (vturn_paths): no branch scores lower, the lowest sector on a tie.
+    for path, among in zip(vturn_paths(dig), vturn_paths_branches(dig), strict=True):
+        low = min(b.objective for b in among)
+        assert path.objective == low
+        assert path.sector == min(b.sector for b in among if b.objective == low)
+    tied = [dataclasses.replace(b, objective=1.0) for b in branches[2:5]]
+    assert best_branch(tied[::-1]).sector == 4 and best_branch(tied).sector == 2
     _, e_rev, _ = _box_frame(DUMP)
     width = 2 * math.pi / P.sectors
     for b in branches:  # heading relative to the box, measured from its reverse axis − π

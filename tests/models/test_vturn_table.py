@@ -37,8 +37,15 @@ def tiny(tmp_path_factory):
     return path, table
 
 
-def test_tiny_table_reopens_without_rebuilding(tiny):
+def test_tiny_table_reopens_without_rebuilding(tiny, monkeypatch):
+    import models.vturn_table as vt
+
     path, table = tiny
+
+    def no_build(*args, **kwargs):
+        raise AssertionError("a current table was rebuilt")
+
+    monkeypatch.setattr(vt, "build_table", no_build)
     again = VTurnTable.open_or_build(path, grid=TINY, progress=False)
     assert again.attrs["built"] == table.attrs["built"]  # loaded, not rebuilt
     np.testing.assert_array_equal(again.t2, table.t2)
