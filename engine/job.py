@@ -101,19 +101,20 @@ def parse_job(data: dict, *, base: Path = Path("."), name: str = "job") -> Job:
 
 
 def _sweep(sw: dict, top: dict, base: Path, where: str):
-    piles = [_pile(p, base, where) for p in _list(sw["piles"] if sw["piles"] is not None
-                                                   else [0], "piles", where)]
-    strategies = _list(sw["strategies"] or ["greedy"], "strategies", where)
+    # A key left out takes its default; one given empty or zero is an error, not a default.
+    piles = [_pile(p, base, where) for p in _list(sw["piles"], [0], "piles", where)]
+    strategies = _list(sw["strategies"], ["greedy"], "strategies", where)
     for s in strategies:
         if s not in STRATEGIES:
             raise InputError(f"{where}: unknown strategy {s!r}; choose from "
                              f"{', '.join(STRATEGIES)}")
-    depths = [_int(d, "depths", where) for d in _list(sw["depths"] or [4], "depths", where)]
-    horizons = [_int(n, "horizon", where) for n in _list(sw["horizon"] or HORIZON, "horizon",
+    depths = [_int(d, "depths", where) for d in _list(sw["depths"], [4], "depths", where)]
+    horizons = [_int(n, "horizon", where) for n in _list(sw["horizon"], [HORIZON], "horizon",
                                                           where)]
-    loops = [_bool(v, "closed_loop") for v in _list(sw["closed_loop"] or False, "closed_loop",
+    loops = [_bool(v, "closed_loop") for v in _list(sw["closed_loop"], [False], "closed_loop",
                                                      where)]
-    weights = _floats(sw["weights"] or list(WEIGHTS), 3, "weights", where)
+    weights = _floats(list(WEIGHTS) if sw["weights"] is None else sw["weights"], 3, "weights",
+                      where)
     save = _bool(sw["save_piles"], "save_piles")
     receiver = _floats(top.get("receiver", [RECEIVER_POSE[0], RECEIVER_POSE[1],
                                             math.degrees(RECEIVER_POSE[2])]), 3, "receiver", where)
@@ -138,6 +139,8 @@ def _pile(p, base: Path, where: str) -> PileSource:
     if isinstance(p, bool):
         raise InputError(f"{where}: piles entries are seeds (int) or {{path = ...}}, got {p!r}")
     if isinstance(p, int):
+        if p < 0:
+            raise InputError(f"{where}: pile seeds must be >= 0, got {p}")
         return PileSource(seed=p)
     if isinstance(p, dict):
         _unknown(p, {"path", "array"}, f"{where} pile")
@@ -147,6 +150,9 @@ def _pile(p, base: Path, where: str) -> PileSource:
         path = path if path.is_absolute() else base / path
         if not path.exists():
             raise InputError(f"{where}: pile file not found: {path}")
+        if p.get("array") is not None and not isinstance(p["array"], str):
+            raise InputError(f"{where}: a pile's array must be a name (string), "
+                             f"got {p['array']!r}")
         return PileSource(seed=None, path=str(path), array=p.get("array"))
     raise InputError(f"{where}: piles entries are seeds (int) or {{path = ...}}, got {p!r}")
 
@@ -158,7 +164,13 @@ def _unknown(d: dict, allowed: set, where: str) -> None:
                          f"{', '.join(sorted(allowed))}")
 
 
-def _list(v, key: str, where: str) -> list:
+def _list(v, default: list, key: str, where: str) -> list:
+    """``v`` as a list (a scalar is a list of one); ``default`` where the key is absent."""
+    if v is None:
+        return list(default)
+    if isinstance(v, list) and not v:
+        raise InputError(f"{where}: {key} is empty; leave the key out for the default "
+                         f"{default if len(default) != 1 else default[0]!r}")
     return list(v) if isinstance(v, list) else [v]
 
 

@@ -245,6 +245,14 @@ def wlplan(*args, cwd, **extra_env):
         ('model = "oracle"\nweights = [1, 2]\n', "weights must be a list of 3"),
         ('model = "oracle"\nreceiver = [0.0, 5.0, 0.0]\n', "inside the pile"),
         ("model = \n", "not valid TOML"),
+        # given but empty or zero is an error, never silently the default
+        ('model = "oracle"\nhorizon = 0\n', "horizon N must be a positive integer, got 0"),
+        ('model = "oracle"\nhorizon = []\n', "horizon is empty"),
+        ('model = "oracle"\n[[sweep]]\nstrategies = []\n', "strategies is empty"),
+        ('model = "oracle"\n[[sweep]]\nstrategies = ["tree"]\ndepths = 0\n',
+         "depth d must be a positive integer"),
+        ('model = "oracle"\nweights = []\n', "weights must be a list of 3"),
+        ('model = "oracle"\n[[sweep]]\npiles = [-1]\n', "pile seeds must be >= 0"),
     ],
 )
 def test_bad_job_files_fail_before_any_work(tmp_path, text, message):
