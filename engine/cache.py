@@ -204,13 +204,26 @@ class StateCache:
             _single_threaded_blosc()
             import zarr
 
-            self._root = zarr.open_group(str(self.path), mode="a")
+            from models.errors import InputError
+
+            # Read and check everything before writing anything: a store that is not a
+            # cache (someone's pile store) or is damaged at its root is refused untouched.
+            self._index = _read_index(self.path / "index.jsonl")
+            try:
+                self._root = zarr.open_group(str(self.path), mode="a")
+                found = self._root.attrs.get("format")
+            except Exception as exc:  # a damaged store can fail in many ways
+                raise InputError(f"state cache {self.path} is damaged ({type(exc).__name__}: "
+                                 f"{exc}); move it aside or use another --cache") from None
+            if found not in (None, CACHE_FORMAT) or (found is None and any(
+                    k not in ("evals", "children") for k in self._root.keys())):
+                raise InputError(f"{self.path} is not a wlplan state cache (format "
+                                 f"{found!r}); use another --cache")
             self._root.attrs["format"] = CACHE_FORMAT
             for g in ("evals", "children"):
                 if g not in self._root:
                     self._root.create_group(g)
-            self._index = _read_index(self.path / "index.jsonl")
-            self._segments = 1 + max((int(e["s"].split("-")[1]) for e in self._index.values()),
+            self._segments = 1 + max((int(e["s"][4:]) for e in self._index.values()),
                                      default=0)
 
     # --- public face --------------------------------------------------------------------
@@ -423,8 +436,13 @@ def _read_index(path: Path) -> dict[str, dict]:
         for line in path.read_text().splitlines():
             try:
                 e = json.loads(line)
-                index[e["k"]] = e
+                ok = (isinstance(e["k"], str) and isinstance(e["s"], str)
+                      and e["s"].startswith("seg-") and e["s"][4:].isdigit())
             except (ValueError, KeyError, TypeError):
+                ok = False
+            if ok:
+                index[e["k"]] = e
+            else:
                 log.warning("skipping a damaged line of %s", path)
     return index
 

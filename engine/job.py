@@ -70,6 +70,8 @@ def load_job(path: Path) -> Job:
     path = Path(path)
     if not path.exists():
         raise InputError(f"job file not found: {path}")
+    if not path.is_file():
+        raise InputError(f"job file {path} is not a file")
     try:
         data = tomllib.loads(path.read_text())
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:

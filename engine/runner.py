@@ -92,6 +92,9 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         if (rec := _finished(out, s, keys[s.label], plots=job.plots)) is not None}
     if len(reused) == len(job.searches) and address is None:  # nothing to run: no Ray
         workers = 0
+    # A store given with --cache is opened (and refused if damaged or not a cache) before
+    # anything is started or written; the default one lives in OUT, made below.
+    cache = StateCache(cache_path) if cache_path is not None else None
     if workers == 0:
         backend, pool = LocalBackend(model, vturn), None
     else:  # before anything is written: an unreachable cluster leaves no trace
@@ -100,7 +103,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         pool = WorkerPool(model, vturn, workers=workers, address=address)
         backend = RayBackend(pool)
     out.mkdir(parents=True, exist_ok=True)
-    cache = StateCache(cache_path if cache_path is not None else out / "cache.zarr")
+    cache = cache if cache is not None else StateCache(out / "cache.zarr")
     try:
         return _drive(job, out, piles, model, vturn, backend, pool, cache, progress, t_start,
                       keys, reused)

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from models.errors import InputError
 from models.heightfield import CELL, Heightfield
 from models.repose import relax
 from models.scenario import MAP_X, MAP_Y
@@ -72,6 +73,9 @@ def reference_pile(seed: int | None, *, relax_to_repose: bool = True) -> Heightf
     ``seed=None`` gives the noise-free nominal pile. The noisy surface is relaxed
     to the 32° angle of repose, since gravel cannot stand steeper.
     """
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)
+                             or seed < 0):
+        raise InputError(f"pile seed must be an integer >= 0, got {seed!r}")
     nx = round((MAP_X[1] - MAP_X[0]) / CELL)
     ny = round((MAP_Y[1] - MAP_Y[0]) / CELL)
     x = MAP_X[0] + CELL * (np.arange(nx) + 0.5)

@@ -20,3 +20,17 @@ def finite_float(text: str) -> float:
 def pose_from_args(x: float, y: float, theta_deg: float) -> tuple[float, float, float]:
     """A world pose (x m, y m, θ rad) from CLI values in metres and degrees."""
     return (float(x), float(y), math.radians(theta_deg))
+
+
+def check_out_dir(path, option: str = "--out") -> None:
+    """Refuse, before any work, a results folder that cannot be one (a file is in the way)."""
+    from pathlib import Path
+
+    from models.errors import InputError
+
+    path = Path(path)
+    for p in (path, *path.parents):
+        if p.exists():
+            if not p.is_dir():
+                raise InputError(f"{option} {path}: {p} exists and is not a folder")
+            break

@@ -17,11 +17,21 @@ def run(args) -> int:
     from engine.cache import disk_usage, prune
     from models.errors import InputError
 
-    if not (args.path / "zarr.json").exists():
-        raise InputError(f"not a wlplan cache: {args.path}")
+    import json
+    import math
+
+    from engine.cache import CACHE_FORMAT
+
+    meta = args.path / "zarr.json"
+    try:
+        fmt = json.loads(meta.read_text()).get("attributes", {}).get("format")
+    except (OSError, ValueError, AttributeError):
+        fmt = None
+    if fmt != CACHE_FORMAT:
+        raise InputError(f"not a wlplan cache (no readable {CACHE_FORMAT!r} store): {args.path}")
     if args.prune_mb is not None:
-        if args.prune_mb < 0:
-            raise InputError("--prune-mb must be >= 0")
+        if not (math.isfinite(args.prune_mb) and args.prune_mb >= 0):
+            raise InputError(f"--prune-mb must be a finite number >= 0, got {args.prune_mb}")
         removed, used = prune(args.path, int(args.prune_mb * 1e6))
         print(f"removed {removed} segments (the oldest); {used / 1e6:.1f} MB left")
     else:

@@ -35,10 +35,17 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from engine.commands._args import check_out_dir
     from engine.job import parse_job
     from engine.runner import run_job
     from engine.tables import print_job_summary
+    from models.errors import InputError
 
+    if args.workers is not None and args.workers < 0:
+        raise InputError(f"--workers must be >= 0, got {args.workers}")
+    if args.cycles < 1:
+        raise InputError(f"--cycles must be >= 1, got {args.cycles}")
+    check_out_dir(args.out)
     spec = dict(REFERENCE_JOB, model=args.model, horizon=args.cycles)
     spec["sweep"] = [dict(REFERENCE_JOB["sweep"][0], piles=[args.seed],
                           depths=[min(4, args.cycles)])]

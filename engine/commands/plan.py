@@ -41,6 +41,7 @@ def run(args) -> int:
 
     from tqdm import tqdm
 
+    from engine.commands._args import check_out_dir
     from engine.evaluators import BatchedEvaluator, SerialEvaluator
     from engine.evaluators import run as drive
     from engine.execute import closed_loop, replay
@@ -52,6 +53,7 @@ def run(args) -> int:
 
     depth = args.depth if args.depth is not None else (4 if args.strategy == "tree" else 1)
     check_search(args.strategy, depth, args.cycles)
+    check_out_dir(args.out)
     pile = PileSource(seed=args.seed if args.pile is None else None,
                       path=None if args.pile is None else str(args.pile), array=args.array)
     rx, ry, rth = args.receiver

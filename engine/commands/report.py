@@ -13,11 +13,13 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from engine.commands._args import check_out_dir
     from engine.report import write_report
     from models.errors import InputError
 
     if not args.results.is_dir():
         raise InputError(f"results folder not found: {args.results}")
+    check_out_dir(args.out or args.results / "report")
     path = write_report(args.results, args.out or args.results / "report")
     print(f"wrote {path}")
     return 0

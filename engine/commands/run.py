@@ -24,6 +24,7 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from engine.commands._args import check_out_dir
     from engine.job import load_job
     from engine.runner import run_job
     from engine.tables import print_job_summary
@@ -31,6 +32,9 @@ def run(args) -> int:
 
     if args.workers is not None and args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")
+    check_out_dir(args.out)
+    if args.cache is not None:
+        check_out_dir(args.cache, "--cache")
     job = load_job(args.job)  # validated before anything starts
     address = args.address
     if address is None and os.environ.get("RAY_ADDRESS"):

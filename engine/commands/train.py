@@ -23,11 +23,13 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
+    from engine.commands._args import check_out_dir
     from models.errors import InputError
     from models.training import TrainConfig, train
 
     if not args.data.exists():
         raise InputError(f"dataset not found: {args.data}")
+    check_out_dir(args.out)
     cfg = TrainConfig(
         data=str(args.data), out=str(args.out), seed=args.seed, epochs_psi=args.epochs_psi,
         epochs_phi=args.epochs_phi, patience=args.patience, batch=args.batch, lr=args.lr,

@@ -288,3 +288,28 @@ def test_more_workers_than_cores_is_a_clear_error(tmp_path):
     r = wlplan("run", "job.toml", "--out", "out", "--workers", str(n), cwd=tmp_path)
     assert r.returncode == 2 and f"--workers {n} is more than this machine's" in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "out").exists()
+
+
+def test_a_damaged_or_foreign_cache_store_is_refused_untouched(tmp_path):
+    """--cache pointing at a store whose root is damaged, or at a Zarr store that is not a
+    cache (a pile store), fails before any work and changes nothing in it."""
+    import zarr
+
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+    damaged = tmp_path / "damaged.zarr"
+    damaged.mkdir()
+    (damaged / "zarr.json").write_text("{not json")
+    r = wlplan("run", "job.toml", "--out", "out", "--cache", "damaged.zarr", "--workers", "0",
+               cwd=tmp_path)
+    assert r.returncode == 2 and "state cache" in r.stderr and "is damaged" in r.stderr
+    assert (damaged / "zarr.json").read_text() == "{not json"
+    foreign = zarr.open_group(str(tmp_path / "piles.zarr"), mode="w")
+    foreign.create_array("pile", shape=(2, 2), dtype="f4")
+    before = (tmp_path / "piles.zarr" / "zarr.json").read_text()
+    r = wlplan("run", "job.toml", "--out", "out", "--cache", "piles.zarr", "--workers", "0",
+               cwd=tmp_path)
+    assert r.returncode == 2 and "is not a wlplan state cache" in r.stderr
+    assert (tmp_path / "piles.zarr" / "zarr.json").read_text() == before
+    assert not (tmp_path / "out").exists()
+    r = wlplan("cache", "piles.zarr", "--prune-mb", "0", cwd=tmp_path)
+    assert r.returncode == 2 and "not a wlplan cache" in r.stderr
