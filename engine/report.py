@@ -22,10 +22,25 @@ BASELINES = ("nominal", "max-loading", "greedy")
 CONVERGENCE = 0.002  # a depth "has converged" within 0.2 % of the best mean objective
 
 
+# what every record the report reads must hold (SPEC §5); checked before anything is drawn
+_RECORD_KEYS = ("scenario", "strategy", "depth", "closed_loop", "cycles", "totals",
+                "predictions")
+
+
 def load_records(folder: Path) -> list[dict]:
+    """Every results.json under ``folder``; InputError naming the first unreadable one."""
+    from models.errors import InputError
+
     recs = []
     for p in sorted(Path(folder).rglob("results.json")):
-        rec = json.loads(p.read_text())
+        try:
+            rec = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{p} is not readable JSON ({exc}); rerun its search or move "
+                             "it aside") from None
+        missing = [k for k in _RECORD_KEYS if not isinstance(rec, dict) or k not in rec]
+        if missing:
+            raise InputError(f"{p} is not a wlplan result (missing {', '.join(missing)})")
         rec["_dir"] = str(p.parent)
         recs.append(rec)
     return recs
@@ -177,6 +192,7 @@ def write_report(folder: Path, out: Path) -> Path:
         from models.errors import InputError
 
         raise InputError(f"no results.json under {folder}")
+    _job_summaries(folder)  # checked here, before any figure is written
     out = Path(out)
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
@@ -301,8 +317,24 @@ def _weights(recs) -> list[str]:
     return md + ["\n"]
 
 
+def _job_summaries(folder) -> list[dict]:
+    """Every job.json under ``folder``; InputError naming the first unreadable one."""
+    from models.errors import InputError
+
+    jobs = []
+    for p in sorted(Path(folder).rglob("job.json")):
+        try:
+            j = json.loads(p.read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{p} is not readable JSON ({exc})") from None
+        if not isinstance(j, dict) or "wall_clock_s" not in j:
+            raise InputError(f"{p} is not a wlplan job summary (no wall_clock_s)")
+        jobs.append(j)
+    return jobs
+
+
 def _wall_clock(folder, recs) -> list[str]:
-    jobs = [json.loads(p.read_text()) for p in Path(folder).rglob("job.json")]
+    jobs = _job_summaries(folder)
     # a rerun that reused finished searches keeps the runs that computed them
     runs = [r for j in jobs for r in (*j.get("previous_runs", []), j)]
     # a run that reused every search computed nothing and started no workers: count it

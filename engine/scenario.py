@@ -50,8 +50,10 @@ class PileSource:
         if p.suffix == ".npy":
             try:
                 z = np.load(p, allow_pickle=False)
-            except (ValueError, OSError) as exc:
-                raise InputError(f"cannot read {p} as a .npy array: {exc}") from None
+            except (ValueError, OSError):
+                # numpy's own message suggests allow_pickle, which is not the cure here
+                raise InputError(f"cannot read {p} as a .npy array of heights (not a NumPy "
+                                 ".npy file of numbers)") from None
         else:
             z, origin = _zarr_heights(p, self.array, origin)
         if p.suffix == ".npy" and z.shape != ref.shape:
@@ -59,7 +61,10 @@ class PileSource:
                 f"{p}: heightfield shape {z.shape} does not match the reference map {ref.shape}"
                 " (a .npy file carries no origin; use a Zarr array with an 'origin' attribute)"
             )
-        return Heightfield(z, origin, ref.cell)
+        try:
+            return Heightfield(z, origin, ref.cell)
+        except InputError as exc:  # a job reads many piles: say which one is bad
+            raise InputError(f"{p}: {exc}") from None
 
 
 def _zarr_heights(path: Path, array: str | None, origin):
@@ -67,12 +72,25 @@ def _zarr_heights(path: Path, array: str | None, origin):
 
     try:
         node = zarr.open(str(path), mode="r")
-        arr = node if array is None else node[array]
-        z = np.asarray(arr[...])
-        origin = tuple(arr.attrs.get("origin", origin))
+        group = array is None and not isinstance(node, zarr.Array)
+        names = ", ".join(sorted(node.array_keys())) if group else ""
     except (KeyError, ValueError, OSError, TypeError) as exc:
         raise InputError(f"cannot read a heightfield from Zarr store {path}: {exc}") from None
-    return z, origin
+    if group:
+        raise InputError(f"{path} is a Zarr group: name its heightfield array (`wlplan plan "
+                         f"--array NAME`, or array = \"NAME\" in a job); arrays in it: "
+                         f"{names or 'none'}")
+    try:
+        arr = node if array is None else node[array]
+        z = np.asarray(arr[...])
+        origin = arr.attrs.get("origin", origin)
+    except (KeyError, ValueError, OSError, TypeError) as exc:
+        raise InputError(f"cannot read a heightfield from Zarr store {path}: {exc}") from None
+    if (not isinstance(origin, list | tuple) or len(origin) != 2
+            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in origin)):
+        raise InputError(f"{path}: the 'origin' attribute must be two numbers (x m, y m), "
+                         f"got {origin!r}")
+    return z, tuple(origin)
 
 
 @dataclass(frozen=True)

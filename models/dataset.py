@@ -172,7 +172,16 @@ def load(path) -> dict:
     path = Path(path)
     if not path.exists():
         raise InputError(f"dataset not found: {path}")
-    g = zarr.open_group(str(path), mode="r")
+    try:
+        g = zarr.open_group(str(path), mode="r")
+        names = set(g.keys())
+    except Exception as exc:  # not a Zarr group, or a damaged one
+        raise InputError(f"{path} is not a readable Zarr store ({type(exc).__name__}: "
+                         f"{exc})") from None
+    missing = sorted({"done", *FIELDS} - names)
+    if missing:
+        raise InputError(f"{path} is not a wlplan dataset (no {', '.join(missing)}); make one "
+                         "with `wlplan dataset`")
     done = np.asarray(g["done"][:])
     if not done.all():
         raise InputError(f"{path} is incomplete ({int(done.sum())}/{done.size} piles); "

@@ -4,9 +4,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
-from models.errors import InputError
 from models.heightfield import Heightfield
 from models.pile import reference_pile
 
@@ -21,20 +18,9 @@ def add_pile_args(parser) -> None:
 
 
 def pile_from_args(args) -> Heightfield:
-    """The pile the user asked for; a clear InputError for a bad file."""
-    ref = reference_pile(None, relax_to_repose=False)
+    """The pile the user asked for; a clear InputError for a bad file (as in a job file)."""
+    from engine.scenario import PileSource
+
     if args.pile is None:
         return reference_pile(args.seed)
-    if not args.pile.exists():
-        raise InputError(f"pile file not found: {args.pile}")
-    try:
-        z = np.load(args.pile, allow_pickle=False)
-    except (ValueError, OSError) as exc:
-        raise InputError(f"cannot read {args.pile} as a .npy array: {exc}") from None
-    if z.shape != ref.shape:
-        raise InputError(
-            f"{args.pile}: heightfield shape {z.shape} does not match the reference map "
-            f"{ref.shape} (0.1 m cells, x {ref.extent[0]:.0f}..{ref.extent[1]:.0f} m, "
-            f"y {ref.extent[2]:.0f}..{ref.extent[3]:.0f} m)"
-        )
-    return Heightfield(z, ref.origin, ref.cell)
+    return PileSource(seed=None, path=str(args.pile)).load()

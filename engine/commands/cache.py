@@ -14,13 +14,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from engine.cache import disk_usage, prune
-    from models.errors import InputError
-
     import json
     import math
 
-    from engine.cache import CACHE_FORMAT
+    from engine.cache import CACHE_FORMAT, disk_usage, prune
+    from models.errors import InputError
 
     meta = args.path / "zarr.json"
     try:

@@ -33,6 +33,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.mass < 0:
         raise InputError(f"--mass must be >= 0 tonnes, got {args.mass}")
+    if args.plot and not str(args.plot).lower().endswith(".png"):
+        raise InputError(f"--plot must name a .png file, got {args.plot}")
     pose = pose_from_args(*args.dig)
     mass = args.mass * 1000.0
     table = VTurnTable.open_or_build()
