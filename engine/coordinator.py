@@ -190,12 +190,18 @@ class Coordinator:
         return done
 
     def _advance(self, label, item: _Live, answer, live, done, *, first=False) -> None:
+        from models.errors import InputError
+
         try:
             item.request = next(item.gen) if first else item.gen.send(answer)
             live[label] = item
         except StopIteration as stop:
             live.pop(label, None)
             done[label] = (stop.value, item.counters)
+        except InputError as exc:  # one of many searches: say which, and what is kept
+            raise InputError(f"search {label}: {exc}; the other searches' work so far is in "
+                             "the state cache, so a rerun of the corrected job reuses it") \
+                from None
 
     # --- one round: merge, dedupe, batch, dispatch; then collect and answer -------------
 

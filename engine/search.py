@@ -157,7 +157,9 @@ def decide(
     """
     (top,) = yield Evaluate((state,), settings)
     if len(top) == 0:
-        raise InputError("no dig candidates left on the pile inside the dig region")
+        raise InputError(f"no dig candidates left on the pile inside the dig region with "
+                         f"{remaining} cycle(s) still to plan (fewer cycles, or a larger "
+                         "region, would fit this pile)")
     one_step = "greedy" if strategy == "tree" else strategy
     q = top.cost(one_step, settings).astype(np.float64)
     levels = min(depth, remaining) - 1 if strategy == "tree" else 0
