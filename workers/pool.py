@@ -34,9 +34,52 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
         return
     check_reachable(address)
     try:
-        ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+        _connect(ray, address, _connect_timeout_s())
+    except InputError:
+        raise
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise InputError(f"cannot reach a Ray cluster at {address!r}: {exc}") from None
+
+
+def _connect_timeout_s() -> float:
+    """How long joining a cluster may take: ``WLPLAN_CONNECT_TIMEOUT_S``, default 60 s."""
+    text = os.environ.get("WLPLAN_CONNECT_TIMEOUT_S", "60")
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise InputError(f"WLPLAN_CONNECT_TIMEOUT_S must be a number of seconds > 0, got {text!r}")
+    return value
+
+
+def _connect(ray, address: str, timeout_s: float) -> None:
+    """``ray.init(address)``, but an error after ``timeout_s`` instead of a hang.
+
+    Where something that is not a Ray head listens on the port, the TCP check
+    passes and ray.init retries for minutes; it runs in a thread here so the
+    command can give up and say so (the thread is a daemon: it dies with the
+    process).
+    """
+    import threading
+
+    failed: list[BaseException] = []
+
+    def connect():
+        try:
+            ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+            failed.append(exc)
+
+    t = threading.Thread(target=connect, name="ray-connect", daemon=True)
+    t.start()
+    t.join(timeout_s)
+    if t.is_alive():
+        raise InputError(f"no Ray cluster answered at {address!r} within {timeout_s:.0f} s "
+                         "(something listens there, but not a Ray head's GCS port?); "
+                         "WLPLAN_CONNECT_TIMEOUT_S sets the wait")
+    if failed:
+        raise failed[0]
 
 
 def _object_store_bytes() -> int:

@@ -313,3 +313,26 @@ def test_a_damaged_or_foreign_cache_store_is_refused_untouched(tmp_path):
     assert not (tmp_path / "out").exists()
     r = wlplan("cache", "piles.zarr", "--prune-mb", "0", cwd=tmp_path)
     assert r.returncode == 2 and "not a wlplan cache" in r.stderr
+
+
+def test_an_address_where_no_ray_head_answers_fails_within_the_timeout(tmp_path):
+    """Something listens on the port but it is not Ray: a clear error after
+    WLPLAN_CONNECT_TIMEOUT_S, not a hang (ray.init alone retries for minutes)."""
+    import socket
+    import threading
+
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+    port = server.getsockname()[1]
+    accepted = []
+    threading.Thread(target=lambda: [accepted.append(server.accept()) for _ in range(8)],
+                     daemon=True).start()
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+    try:
+        r = wlplan("run", "job.toml", "--out", "out", "--address", f"127.0.0.1:{port}",
+                   cwd=tmp_path, WLPLAN_CONNECT_TIMEOUT_S="3")
+    finally:
+        server.close()
+    assert r.returncode == 2 and "no Ray cluster answered" in r.stderr
+    assert not (tmp_path / "out").exists()
