@@ -121,12 +121,19 @@ def _sweep(sw: dict, top: dict, base: Path, where: str):
     receiver = _floats(top.get("receiver", [RECEIVER_POSE[0], RECEIVER_POSE[1],
                                             math.degrees(RECEIVER_POSE[2])]), 3, "receiver", where)
     r = top.get("region")
-    region = DIG_REGION if r is None else Region(*_floats(r, 4, "region", where))
+    try:
+        region = DIG_REGION if r is None else Region(*_floats(r, 4, "region", where))
+    except InputError as exc:
+        raise InputError(exc.args[0] if str(exc).startswith(where) else f"{where}: {exc}") \
+            from None
     for pile in piles:
         for n in horizons:
-            sc = Scenario(pile=pile, receiver=(receiver[0], receiver[1],
-                                               math.radians(receiver[2])),
-                          region=region, horizon=n, weights=tuple(weights))
+            try:
+                sc = Scenario(pile=pile, receiver=(receiver[0], receiver[1],
+                                                   math.radians(receiver[2])),
+                              region=region, horizon=n, weights=tuple(weights))
+            except InputError as exc:  # say where in the job file
+                raise InputError(f"{where}: {exc}") from None
             for strategy in strategies:
                 for d in (depths if strategy == "tree" else [1]):
                     try:

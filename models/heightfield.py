@@ -8,6 +8,10 @@ import numpy as np
 
 from models.errors import InputError
 
+# A gravel pile for a wheel loader is a few metres high; far above this a file holds
+# something else (millimetres, or garbage), and the physics would run on nonsense.
+MAX_HEIGHT = 100.0  # m
+
 CELL = 0.1  # m, grid spacing of every heightfield (SPEC §1)
 
 
@@ -41,6 +45,12 @@ class Heightfield:
             iy, ix = np.argwhere(z < 0)[0]
             raise InputError(
                 f"heightfield has negative heights (min {float(z.min()):.4g} m at iy={iy}, ix={ix})"
+            )
+        if (z > MAX_HEIGHT).any():
+            iy, ix = np.argwhere(z > MAX_HEIGHT)[0]
+            raise InputError(
+                f"heightfield has heights above {MAX_HEIGHT:g} m (max {float(z.max()):.4g} m at "
+                f"iy={iy}, ix={ix}): heights are metres above the ground plane"
             )
         if not (np.isfinite(self.origin[0]) and np.isfinite(self.origin[1])):
             raise InputError(f"heightfield origin must be finite, got {self.origin}")

@@ -18,8 +18,12 @@ def finite_float(text: str) -> float:
 
 
 def pose_from_args(x: float, y: float, theta_deg: float) -> tuple[float, float, float]:
-    """A world pose (x m, y m, θ rad) from CLI values in metres and degrees."""
-    return (float(x), float(y), math.radians(theta_deg))
+    """A world pose (x m, y m, θ rad) from CLI values in metres and degrees.
+
+    The heading is wrapped to [-180°, 180°] first (exactly: ``math.remainder``), so a
+    heading of 1e300° means what it says rather than whatever cos(1.7e298) gives.
+    """
+    return (float(x), float(y), math.radians(math.remainder(float(theta_deg), 360.0)))
 
 
 def check_out_dir(path, option: str = "--out") -> None:

@@ -35,8 +35,10 @@ def run(args) -> int:
     from models.errors import InputError
     from models.neural import NeuralWorldModel
 
-    if args.samples < 1 or args.per_pile < 1 or args.rollout < 0 or args.seed < 0:
-        raise InputError("--samples and --per-pile must be >= 1, --rollout and --seed >= 0")
+    for name, value, low in (("--samples", args.samples, 1), ("--per-pile", args.per_pile, 1),
+                             ("--rollout", args.rollout, 0), ("--seed", args.seed, 0)):
+        if value < low:
+            raise InputError(f"{name} must be >= {low}, got {value}")
     model = NeuralWorldModel.load(args.weights)
     test = _test_split(args.test_data, args.weights) if args.test_data else None
     samples, states = _fresh(args.samples, args.seed, args.per_pile)

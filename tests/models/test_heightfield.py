@@ -23,6 +23,7 @@ def test_valid_heightfield_is_float32_and_read_only():
         (np.array([[1.0, -0.5], [0.0, 0.0]]), "negative"),
         (np.array([["a", "b"], ["c", "d"]]), "real numbers"),
         (np.ones((1, 5)), "at least 2x2"),
+        (np.array([[1.0, 1e30], [0.0, 0.0]]), "above 100 m"),
     ],
 )
 def test_bad_heightfields_say_what_is_wrong(z, message):
@@ -39,3 +40,13 @@ def test_pose_off_the_map_is_refused():
         check_pose(hf, (np.nan, 0.5, 0.0))
     with pytest.raises(InputError, match="three numbers"):
         check_pose(hf, (0.5, 0.5))
+
+
+def test_cli_headings_wrap_exactly():
+    import math
+
+    from engine.commands._args import pose_from_args
+
+    assert pose_from_args(0, 1, 450)[2] == pytest.approx(math.pi / 2, abs=1e-15)
+    assert pose_from_args(0, 1, -270)[2] == pytest.approx(math.pi / 2, abs=1e-15)
+    assert abs(pose_from_args(0, 1, 1e300)[2]) <= math.pi  # not cos(1.7e298)
