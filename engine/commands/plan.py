@@ -49,11 +49,15 @@ def run(args) -> int:
     from engine.runner import load_model
     from engine.scenario import PileSource, Scenario, vturn_table_for
     from engine.search import check_search, plan
+    from models.errors import InputError
     from models.scenario import Region
 
     depth = args.depth if args.depth is not None else (4 if args.strategy == "tree" else 1)
     check_search(args.strategy, depth, args.cycles)
     check_out_dir(args.out)
+    if args.array is not None and (args.pile is None or str(args.pile).endswith(".npy")):
+        raise InputError("--array names an array inside a Zarr --pile; it does not apply to "
+                         f"{'a seed' if args.pile is None else args.pile}")
     pile = PileSource(seed=args.seed if args.pile is None else None,
                       path=None if args.pile is None else str(args.pile), array=args.array)
     rx, ry, rth = args.receiver
