@@ -55,11 +55,16 @@ def _plan_of(cycles) -> list[tuple]:
 
 
 def _same_plan(a: list[tuple], b: list[tuple]) -> bool:
-    """Same decisions: every dig pose and action within 1e-6 (float32 ψ rows differ in
-    the last bits with the batch they are computed in)."""
+    """Same decisions: every dig pose within 1e-6 and every action within 1e-5 (float32 ψ
+    rows differ in the last bits with the batch they are computed in, and the descent's
+    30 steps carry that into the action)."""
     import numpy as np
 
-    return len(a) == len(b) and bool(np.allclose(np.array(a), np.array(b), rtol=0, atol=1e-6))
+    if len(a) != len(b):
+        return False
+    a, b = np.array(a), np.array(b)
+    return bool(np.allclose(a[:, :3], b[:, :3], rtol=0, atol=1e-6)
+                and np.allclose(a[:, 3:], b[:, 3:], rtol=0, atol=1e-5))
 
 
 def _descendants(root: int) -> list[int]:
@@ -221,7 +226,7 @@ def main(argv=None) -> int:
         print("FAILED: " + "; ".join(wrong))
         return 1
     print("check: every engine plan equals the serial plan (a) and 1 vs 2 workers (b), "
-          "poses and actions within 1e-6")
+          "poses within 1e-6, actions within 1e-5")
     return 0
 
 
