@@ -145,6 +145,7 @@ class Coordinator:
         # this many seconds of work.
         self.flush_every_s = flush_every_s
         self.rounds = 0
+        self.failed: dict[str, str] = {}  # label -> why a search stopped (InputError)
         self.waited = 0  # entries a group took from the other group's round in flight
         # key -> answer of a round in flight that another group waits for, and how many
         # groups wait (an answer is kept until the last of them has collected it)
@@ -198,10 +199,11 @@ class Coordinator:
         except StopIteration as stop:
             live.pop(label, None)
             done[label] = (stop.value, item.counters)
-        except InputError as exc:  # one of many searches: say which, and what is kept
-            raise InputError(f"search {label}: {exc}; the other searches' work so far is in "
-                             "the state cache, so a rerun of the corrected job reuses it") \
-                from None
+        except InputError as exc:
+            # One search's bad input (its pile runs out of dig candidates, say) ends that
+            # search only: the others run on, and the caller reports it in ``failed``.
+            live.pop(label, None)
+            self.failed[label] = str(exc)
 
     # --- one round: merge, dedupe, batch, dispatch; then collect and answer -------------
 

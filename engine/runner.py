@@ -132,10 +132,12 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
         if spec.label in reused:
             records[spec.label] = reused[spec.label]
             continue
+        if spec.label in coord.failed:
+            continue
         result, counters = done[spec.label]
         records[spec.label] = _finish(spec, piles[spec.scenario.pile], result, counters, vturn,
                                       model, out, job, wall, keys[spec.label])
-    fresh = [records[s.label] for s in todo]
+    fresh = [records[s.label] for s in todo if s.label in records]
     summary = {"job": job.name, "searches": list(records), "wall_clock_s": wall,
                "reused_searches": len(reused),
                "computed_this_run": {
@@ -148,7 +150,17 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
                "total_wall_clock_s": time.perf_counter() - t_start}
     if reused:  # the reused results were computed by earlier runs: keep their record
         summary["previous_runs"] = _previous_runs(out / "job.json")
+    if coord.failed:
+        summary["failed"] = dict(coord.failed)
     write_json(out / "job.json", summary)
+    if coord.failed:
+        from models.errors import InputError
+
+        first, why = next(iter(coord.failed.items()))
+        raise InputError(f"{len(coord.failed)} of {len(job.searches)} search(es) stopped, "
+                         f"first {first}: {why}. The other {len(records)} search(es) "
+                         f"finished and their results are in {out}; a rerun of the corrected "
+                         "job reuses them")
     return records
 
 

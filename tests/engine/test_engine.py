@@ -336,3 +336,22 @@ def test_an_address_where_no_ray_head_answers_fails_within_the_timeout(tmp_path)
         server.close()
     assert r.returncode == 2 and "no Ray cluster answered" in r.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_search_that_runs_out_of_pile_stops_alone(tmp_path):
+    """One search of a job running out of dig candidates does not lose the others: they
+    finish and are written, the job fails naming the search, and a rerun reuses them."""
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = [1, 40]\n'
+                                       'region = [0.0, 0.6, 0.0, 6.0]\n')
+    r = wlplan("run", "job.toml", "--out", "out", "--workers", "0", "--quiet", cwd=tmp_path)
+    assert r.returncode == 2 and "1 of 2 search(es) stopped" in r.stderr
+    assert "seed-0/N40/greedy-d1: no dig candidates left" in r.stderr
+    assert (tmp_path / "out" / "seed-0" / "N1" / "greedy-d1" / "results.json").exists()
+    assert not (tmp_path / "out" / "seed-0" / "N40").exists()
+    summary = json.loads((tmp_path / "out" / "job.json").read_text())
+    assert list(summary["failed"]) == ["seed-0/N40/greedy-d1"]
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = [1]\n'
+                                       'region = [0.0, 0.6, 0.0, 6.0]\n')
+    r = wlplan("run", "job.toml", "--out", "out", "--workers", "0", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "out" / "job.json").read_text())["reused_searches"] == 1
