@@ -122,10 +122,9 @@ def _hash_state(hf, base) -> tuple[str, str]:
     2-core machine. The checksum equals ``_digest(hf.z)``, so stores stay readable.
     """
     z = hf.z
-    key, check = base.copy(), base
+    key = base.copy()
     key.update(repr((z.shape, hf.origin, hf.cell)).encode())
-    check.update(repr((z.dtype.str, z.shape)).encode())
-    out = key.hexdigest(), check.hexdigest()
+    out = key.hexdigest(), _finish_digest(base, z)
     if not z.flags.writeable:
         object.__setattr__(hf, "_content_hash", out[0])
         object.__setattr__(hf, "_entry_digest", out[1])
@@ -329,9 +328,7 @@ class StateCache:
                 data = np.ascontiguousarray(self._segment(group, entry["s"])[entry["a"]])
                 # kept so that get_child can finish the state hash from the same pass
                 attrs["sha256"] = base = hashlib.sha256(data)
-                check = base.copy()
-                check.update(repr((data.dtype.str, data.shape)).encode())
-                ok = entry["h"] == check.hexdigest()
+                ok = entry["h"] == _finish_digest(base.copy(), data)
             else:
                 data = self._rows(entry["s"])[entry["a"] : entry["b"]]
                 ok = entry["h"] == _digest(data)
@@ -448,9 +445,14 @@ def _read_index(path: Path) -> dict[str, dict]:
 
 
 def _digest(data: np.ndarray) -> str:
-    h = hashlib.sha256(np.ascontiguousarray(data).tobytes())
-    h.update(repr((data.dtype.str, data.shape)).encode())
-    return h.hexdigest()
+    """The checksum an entry is stored with: SHA-256 of its bytes, dtype and shape."""
+    return _finish_digest(hashlib.sha256(np.ascontiguousarray(data)), data)
+
+
+def _finish_digest(base, data: np.ndarray) -> str:
+    """:func:`_digest` from ``base``, a SHA-256 already fed ``data``'s bytes (consumed)."""
+    base.update(repr((data.dtype.str, data.shape)).encode())
+    return base.hexdigest()
 
 
 def disk_usage(path: Path) -> int:

@@ -13,7 +13,7 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
     # Ray's C++ core logs a warning per actor whose constructor arguments live in the object
     # store; the pool holds those references for the actors' lifetime, so it is noise here.
     os.environ.setdefault("RAY_BACKEND_LOG_LEVEL", "fatal")
-    target = resolve_address(address)
+    target = _resolve_address(address)
     host = target.rpartition(":")[0].strip("[]") if target else ""
     if address is None or host in ("localhost", "::1") or host.startswith("127."):
         # Must precede `import ray`: Ray then binds (and, for a loopback cluster, dials)
@@ -101,7 +101,7 @@ def _object_store_bytes() -> int:
     return value << 20
 
 
-def resolve_address(address: str | None) -> str | None:
+def _resolve_address(address: str | None) -> str | None:
     """``address``, with ``auto`` read as ``RAY_ADDRESS`` where that holds a HOST:PORT.
 
     Ray resolves ``auto`` the same way; doing it here too lets a loopback
@@ -118,7 +118,7 @@ def check_reachable(address: str, timeout: float = 3.0) -> None:
     """Fail fast on a host:port nobody listens on (ray.init would retry for minutes)."""
     import socket
 
-    address = resolve_address(address)
+    address = _resolve_address(address)
     if address == "auto" or "://" in address:
         return  # resolved by Ray itself (a registered local cluster, Ray Client)
     host, _, port = address.rpartition(":")
