@@ -72,3 +72,57 @@ def test_action_headroom_executes_what_it_reports():
     r = simulate(hf, pose, np.asarray(A_LOAD_INITIAL))
     assert first["initial"] == float(load_cost(r.mass, r.time, r.work))
     assert all(np.isfinite(v) for v in first.values())
+
+
+def _example(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "examples" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_vturn_ceiling_example(tmp_path):
+    """The V-turn ceiling script of docs/vturn.md runs and reports every search × look-up."""
+    import json
+
+    out = tmp_path / "ceiling.json"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "vturn_ceiling.py"), "--quick",
+                        "--workers", "1", "--json", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(out.read_text())
+    assert got["poses"] == 6 and got["grid_nodes"] == 18
+    for rules in got["searches"].values():
+        for s in rules.values():
+            assert len(s["median_pct"]) == len(s["max_pct"]) == 4
+            assert 0 <= s["poses_over"] <= 6 and 0.0 <= s["p_clean_200"] <= 1.0
+    assert got["shipped_search_gap"]["vturns"] == 12
+    assert "shipped search vs thorough" in r.stdout
+
+
+def test_vturn_ceiling_shipped_search_is_the_direct_model():
+    """Its "shipped" search and leg integration give the direct model's numbers bit for bit,
+    so the ceiling it reports is against the model the table is built from."""
+    import numpy as np
+
+    from models.vturn import vturn_cost, vturn_paths_branches
+
+    mod = _example("vturn_ceiling")
+    pose = np.array([-3.0, 2.0, np.radians(70.0)])
+    got = mod.branches(pose, "shipped")
+    b1, b2 = vturn_paths_branches(pose)
+    assert np.array_equal(got[0, :, 0], [b.objective for b in b1])
+    assert np.array_equal(got[1, :, 0], [b.objective for b in b2])
+    direct = vturn_cost(pose, mass=3000.0)
+    tw = []
+    for v, (start, end, mags) in enumerate(mod._legs_of(pose)):
+        k = int(np.argmin(got[v, :, 0]))
+        # the switch-back comes back through the box map's sines: equal to rounding
+        assert mod.objective_at(start, end, mags, got[v, k, 1:]) == pytest.approx(got[v, k, 0],
+                                                                                  rel=1e-9)
+        tw += mod.time_work(start, end, mags, got[v, k, 1:], 3000.0 if v else 0.0, v == 0)
+    assert tw == [direct.t1, direct.w1, direct.t2, direct.w2]
+    # the thorough search never ends above the shipped one's optimum here
+    assert (mod.branches(pose, "thorough")[:, :, 0].min(1) <= got[:, :, 0].min(1)).all()
