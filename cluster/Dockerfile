@@ -3,6 +3,10 @@
 FROM rayproject/ray:2.61.0-py311-cpu
 WORKDIR /app
 COPY --chown=ray:users . /app
+# /app itself is root-owned under builders other than BuildKit; pip builds in it.
+USER root
+RUN chown ray:users /app
+USER ray
 # The CPU index: the default build of the pinned torch is the multi-GB CUDA one.
 RUN python -m pip install --no-cache-dir \
         --extra-index-url https://download.pytorch.org/whl/cpu /app

@@ -5,11 +5,11 @@ and object transfers behave as they do across machines, without a network::
 
     python3 cluster/local_cluster.py --nodes 2 --cpus-per-node 1
     # prints the address, e.g. 127.0.0.1:62011; then, in another shell:
-    RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 wlplan run examples/reference.toml \
-        --out out/reference --address 127.0.0.1:62011
+    wlplan run examples/reference.toml --out out/reference --address 127.0.0.1:62011
 
-The driver needs that variable too: without it Ray rewrites 127.0.0.1 to this
-host's network address and waits there for ever. The cluster keeps its own Ray
+For a loopback address ``wlplan run`` sets RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0
+itself (without it Ray would rewrite 127.0.0.1 to this host's network address
+and wait there); a shell that exports it as 1 overrides that. The cluster keeps its own Ray
 temp folder (``private_ray_tmpdir``), so a plain ``ray.init()`` elsewhere on
 the machine never finds and joins it; ``--address auto`` does not find it either.
 
@@ -28,6 +28,7 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
+import importlib.util  # noqa: E402
 import shutil  # noqa: E402
 import signal  # noqa: E402
 import sys  # noqa: E402
@@ -106,6 +107,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=None,
                    help="stop after this many seconds (default: run until Ctrl-C)")
     args = p.parse_args(argv)
+    if args.nodes < 1 or args.cpus_per_node < 1:
+        p.error(f"need --nodes >= 1 and --cpus-per-node >= 1, got {args.nodes}, "
+                f"{args.cpus_per_node}")
+    if args.dashboard and importlib.util.find_spec("aiohttp") is None:
+        # Ray would start the head, fail on the missing module and leave a traceback.
+        p.error("--dashboard needs Ray's dashboard packages: pip install -e '.[cluster]' "
+                "(ray[default])")
     with private_ray_tmpdir() as tmp:
         cluster = start_local_cluster(args.nodes, args.cpus_per_node, dashboard=args.dashboard)
         # After the start, replacing the head node's own handler (drain, then exit 1):
@@ -120,8 +128,7 @@ def _serve(cluster, args, tmp: str) -> None:
         print(f"Ray cluster: {args.nodes} nodes x {args.cpus_per_node} CPU on {LOOPBACK} "
               f"(Ray temp folder {tmp})", flush=True)
         print(f"address: {cluster.address}", flush=True)
-        print("  RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 wlplan run JOB.toml --out DIR "
-              f"--address {cluster.address}", flush=True)
+        print(f"  wlplan run JOB.toml --out DIR --address {cluster.address}", flush=True)
         if args.dashboard:
             url = f"http://{cluster.webui_url}"
             print(f"dashboard: {url}  (ray job submit --address {url} -- "

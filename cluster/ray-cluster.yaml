@@ -9,7 +9,7 @@
 #   ray down cluster/ray-cluster.yaml
 #
 # Replace the three addresses, the SSH user and key below. Every machine needs
-# Python 3.11 (python3 -m pip), passwordless SSH for that user, and to reach the
+# python3.11 with its venv module, passwordless SSH for that user, and to reach the
 # head's ports 6379 (GCS) and 10000-19999 (workers) and each other's node ports.
 # See docs/cluster.md.
 
@@ -48,14 +48,19 @@ rsync_filter:
 setup_commands:
   # Same Ray as the submitting machine (the version this repository is tested with);
   # [default] brings the dashboard and the job-submission server.
-  - python3 -m pip install --upgrade pip
-  - python3 -m pip install "ray[default]==2.61.0"
+  # In a venv: distributions whose system Python is 3.11 (Debian 12) refuse a
+  # system-wide pip install (PEP 668). Ray's runner sources ~/.bashrc, so the
+  # start commands find `ray` and `wlplan` there.
+  - test -x ~/wlplan-venv/bin/python || python3.11 -m venv ~/wlplan-venv
+  - grep -q wlplan-venv ~/.bashrc || echo 'source ~/wlplan-venv/bin/activate' >> ~/.bashrc
+  - ~/wlplan-venv/bin/python -m pip install --upgrade pip
+  - ~/wlplan-venv/bin/python -m pip install "ray[default]==2.61.0"
   # The package from the copied checkout. The CPU index first: a plain PyPI
   # install of the pinned torch pulls the multi-GB CUDA build.
   - >-
-    python3 -m pip install --extra-index-url https://download.pytorch.org/whl/cpu
+    ~/wlplan-venv/bin/python -m pip install --extra-index-url https://download.pytorch.org/whl/cpu
     /home/wlplan/wlplan
-  - ray disable-usage-stats
+  - ~/wlplan-venv/bin/ray disable-usage-stats
   - grep -q RAY_USAGE_STATS_ENABLED ~/.bashrc || echo 'export RAY_USAGE_STATS_ENABLED=0' >> ~/.bashrc
 
 head_setup_commands: []
@@ -65,7 +70,9 @@ worker_setup_commands: []
 # the head offers no CPUs, so no EvaluationWorker lands there and its cores stay
 # with the `wlplan run` driver (coordinator, cache) and Ray's own services; each
 # worker offers 8 CPUs = 8 one-CPU actors. Set --num-cpus to each machine's
-# physical cores (not hyper-threads): the actors pin themselves to one core each.
+# physical cores (not hyper-threads): an actor's batch is compute-bound, and two
+# on one core's hyper-threads gain little. Ray does not pin actors to cores on a
+# cluster (docs/cluster.md, Known issues).
 head_start_ray_commands:
   - ray stop
   - >-
@@ -79,3 +86,4 @@ worker_start_ray_commands:
   - >-
     ulimit -n 65536;
     RAY_USAGE_STATS_ENABLED=0 ray start --address=$RAY_HEAD_IP:6379 --num-cpus=8 --num-gpus=0
+    --disable-usage-stats

@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
+
+_RAY_JOB_ENV = "RAY_JOB_CONFIG_JSON_ENV_VAR"  # set by Ray's job supervisor for an entrypoint
 
 
 def register(sub) -> None:
@@ -11,7 +14,9 @@ def register(sub) -> None:
     p.add_argument("job", type=Path, help="job file (see examples/*.toml)")
     p.add_argument("--out", type=Path, required=True, help="results folder")
     p.add_argument("--address", default=None,
-                   help="join the Ray cluster at ADDR (default: start an embedded local Ray)")
+                   help="join the Ray cluster at ADDR (HOST:PORT, or 'auto' for the one in "
+                        "RAY_ADDRESS); default: start an embedded local Ray, or inside a Ray "
+                        "job (ray job submit, a KubeRay RayJob) join the job's cluster")
     p.add_argument("--workers", type=int, default=None,
                    help="worker actors (default: one per CPU; 0 = no Ray, in this process)")
     p.add_argument("--cache", type=Path, default=None,
@@ -38,7 +43,15 @@ def run(args) -> int:
     job = load_job(args.job)  # validated before anything starts
     address = args.address
     if address is None and os.environ.get("RAY_ADDRESS"):
-        address = "auto"  # inside `ray job submit` / a RayJob: use that cluster
+        # Ray's job supervisor sets both for a job's entrypoint. RAY_ADDRESS alone is often
+        # a leftover in the user's shell (Ray's docs have people export the dashboard URL
+        # for `ray job submit`), and a plain local run must not try to join it.
+        if os.environ.get(_RAY_JOB_ENV):
+            address = "auto"
+        else:
+            print(f"wlplan run: RAY_ADDRESS={os.environ['RAY_ADDRESS']} is set, but this is "
+                  "not a Ray job: starting an embedded Ray (--address auto joins it)",
+                  file=sys.stderr)
     records = run_job(job, args.out, workers=args.workers, address=address,
                       cache_path=args.cache, progress=not args.quiet, reuse=not args.fresh)
     print_job_summary(records, args.out)

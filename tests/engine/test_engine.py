@@ -274,12 +274,25 @@ def test_unreachable_address_is_a_clear_error(tmp_path):
 
 
 def test_ray_address_from_the_environment_is_checked_like_address(tmp_path):
-    """Inside `ray job submit` RAY_ADDRESS stands for --address; one nobody listens on
-    fails at once (Ray itself would retry for minutes, on this host's network address)."""
+    """Inside a Ray job (the supervisor sets RAY_ADDRESS and the job config) RAY_ADDRESS
+    stands for --address; one nobody listens on fails at once (Ray itself would retry for
+    minutes, on this host's network address)."""
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
-    r = wlplan("run", "job.toml", "--out", "out", cwd=tmp_path, RAY_ADDRESS="127.0.0.1:9")
+    r = wlplan("run", "job.toml", "--out", "out", cwd=tmp_path, RAY_ADDRESS="127.0.0.1:9",
+               RAY_JOB_CONFIG_JSON_ENV_VAR="{}")
     assert r.returncode == 2 and "cannot reach a Ray cluster at '127.0.0.1:9'" in r.stderr
     assert not Path(tmp_path / "out").exists()
+
+
+def test_a_leftover_ray_address_outside_a_ray_job_runs_embedded(tmp_path):
+    """RAY_ADDRESS exported in a shell (the dashboard URL, for `ray job submit`) does not
+    turn a plain local run into a join: it says so and runs on its own Ray."""
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+    r = wlplan("run", "job.toml", "--out", "out", "--workers", "1", "--quiet", cwd=tmp_path,
+               RAY_ADDRESS="http://127.0.0.1:9")
+    assert r.returncode == 0, r.stderr
+    assert "not a Ray job: starting an embedded Ray" in r.stderr
+    assert len(json.loads((tmp_path / "out" / "job.json").read_text())["workers"]) == 1
 
 
 def test_more_workers_than_cores_is_a_clear_error(tmp_path):
