@@ -56,9 +56,6 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"wlplan {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except FileNotFoundError as exc:
-        print(f"wlplan {args.command}: error: file not found: {exc.filename}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"wlplan {args.command}: interrupted", file=sys.stderr)
         return 130
@@ -67,6 +64,35 @@ def main(argv: list[str] | None = None) -> int:
         # (Python's advice: point stdout at devnull so the exit's flush does not fail again)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except OSError as exc:
+        # last resort: commands check their paths up front, but a disk can fill or a
+        # folder change under a running command
+        print(f"wlplan {args.command}: error: {_os_error(exc, args)}", file=sys.stderr)
+        return 2
+
+
+def _os_error(exc: OSError, args) -> str:
+    """One line for an OSError: on an output (under --out, --cache-dir or --cache, or a
+    temp file beside one) it is a failed write, not a missing input."""
+    name = exc.filename
+    why = exc.strerror or str(exc)
+    if name is None:
+        return why
+    name = os.fsdecode(name)
+    f = os.path.abspath(name)
+    for key in ("out", "cache_dir", "cache"):
+        o = getattr(args, key, None)
+        if not isinstance(o, str | os.PathLike):
+            continue
+        o = os.path.abspath(o)
+        base = os.path.basename(o)
+        if (f == o or f.startswith(o + os.sep) or (os.path.dirname(f) == os.path.dirname(o)
+                                                  and os.path.basename(f).startswith(
+                                                      (base, "." + base)))):
+            return f"cannot write {name}: {why}"
+    if isinstance(exc, FileNotFoundError):
+        return f"file not found: {name}"
+    return f"{name}: {why}"
 
 
 if __name__ == "__main__":

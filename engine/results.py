@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
+import secrets
 import shutil
 import tempfile
 from pathlib import Path
@@ -85,13 +87,27 @@ def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan
 
 
 def write_json(path: Path, data: dict) -> None:
-    """Atomic write: a reader sees the old file or the new one, never half of one."""
+    """Atomic write: a reader sees the old file or the new one, never half of one.
+
+    Strict JSON: a NaN or inf anywhere in ``data`` is a ValueError and nothing is
+    written (Python would otherwise write the non-standard tokens NaN/Infinity).
+    """
     path = Path(path)
+    try:
+        text = json.dumps(data, indent=1, allow_nan=False)
+    except ValueError as exc:
+        raise ValueError(f"{path} not written: {exc}") from None
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(data, f, indent=1)
-    os.replace(tmp, path)
+    # not mkstemp: its files are 0600, and os.replace would keep that mode; os.open
+    # applies the umask like every other output
+    tmp = path.with_name(f"{path.name}.{secrets.token_hex(8)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float) -> None:
@@ -109,28 +125,100 @@ def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float)
                                   chunks=(1, *z.shape[1:]))
             a[...] = z
             a.attrs.update({"origin": list(origin), "cell_m": cell, "axis0": "cycle (0 = H_1)"})
-        if path.exists():
-            shutil.rmtree(path)
-        os.replace(tmp, path)
+        _replace_dir(tmp, path)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
 
 
+def _replace_dir(new: Path, path: Path) -> None:
+    """Move folder ``new`` to ``path``, replacing what is there; on failure ``path`` is kept.
+
+    A folder cannot be renamed over a non-empty one, and rmtree-then-rename would
+    leave nothing at ``path`` if the rename failed: move the old one aside first.
+    """
+    old = path.with_name(f".{path.name}.old-{secrets.token_hex(4)}")
+    had = os.path.lexists(path)
+    if had:
+        os.replace(path, old)
+    try:
+        os.replace(new, path)
+    except BaseException:
+        if had:
+            os.replace(old, path)
+        raise
+    if had:
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def check_search_outputs(out: Path) -> None:
+    """Refuse, before any work, an output of one search that is in the way (a folder
+    where a file goes, or the reverse): nothing could replace it."""
+    from models.errors import InputError
+
+    out = Path(out)
+    for name in ("results.json", *PLOT_FILES):
+        if (out / name).is_dir():
+            raise InputError(f"{out / name} exists and is a folder, not a file")
+    piles = out / "piles.zarr"
+    if os.path.lexists(piles) and not piles.is_dir():
+        raise InputError(f"{piles} exists and is not a folder (a Zarr store)")
+
+
 def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -> None:
-    """results.json, per-cycle heightfields (Zarr) and the three plots of one search."""
+    """results.json, per-cycle heightfields (Zarr) and the three plots of one search.
+
+    All of it is made in a staging folder inside ``out`` and moved into place at the
+    end, results.json last (atomically); a failure on the way puts back what was
+    there, so ``out`` never holds parts of two runs. Other files in ``out`` are kept.
+    """
     from engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
 
+    out = Path(out)
+    check_search_outputs(out)
     out.mkdir(parents=True, exist_ok=True)
-    states = [hf] + [e.after for e in executed]
-    write_heightfields(out / "piles.zarr", {"predicted": result.states, "executed": states},
-                       hf.origin, hf.cell)
-    after = min(5, len(executed))
-    pile_png, cycles_png, sequence_png = (out / name for name in PLOT_FILES)
-    plot_pile(states[after], pile_png, region=scenario.region,
-              receiver=scenario.receiver,
-              title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
-    plot_subtasks(rec, cycles_png)
-    plot_dig_sequence(hf, rec, sequence_png, region=scenario.region,
-                      receiver=scenario.receiver)
-    write_json(out / "results.json", rec)
+    # inside ``out``: the same file system, so the final moves are renames; and no
+    # results.json in it, so a staging folder left by a killed run is never read as one
+    stage = Path(tempfile.mkdtemp(dir=out, prefix=".staging-", suffix=".tmp"))
+    try:
+        new, old = stage / "new", stage / "old"
+        new.mkdir()
+        old.mkdir()
+        states = [hf] + [e.after for e in executed]
+        write_heightfields(new / "piles.zarr", {"predicted": result.states, "executed": states},
+                           hf.origin, hf.cell)
+        after = min(5, len(executed))
+        pile_png, cycles_png, sequence_png = (new / name for name in PLOT_FILES)
+        plot_pile(states[after], pile_png, region=scenario.region,
+                  receiver=scenario.receiver,
+                  title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
+        plot_subtasks(rec, cycles_png)
+        plot_dig_sequence(hf, rec, sequence_png, region=scenario.region,
+                          receiver=scenario.receiver)
+        _move_in(new, old, out, ("piles.zarr", *PLOT_FILES),
+                 lambda: write_json(out / "results.json", rec))
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _move_in(new: Path, old: Path, out: Path, names, last) -> None:
+    """Move ``new/NAME`` to ``out/NAME`` for each name (what was there goes to
+    ``old/NAME``), then call ``last``; if anything fails, undo the moves."""
+    moved = []  # (name, whether an old one was set aside)
+    try:
+        for name in names:
+            had = os.path.lexists(out / name)
+            if had:
+                os.replace(out / name, old / name)
+            moved.append((name, had))
+            os.replace(new / name, out / name)
+        last()
+    except BaseException:
+        for name, had in reversed(moved):
+            # best effort: a failed undo must not hide the error that caused it
+            with contextlib.suppress(OSError):
+                if not os.path.lexists(new / name) and os.path.lexists(out / name):
+                    os.replace(out / name, new / name)
+                if had:
+                    os.replace(old / name, out / name)
+        raise

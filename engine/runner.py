@@ -254,7 +254,7 @@ def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall:
     rec["search_key"] = key  # lets a rerun reuse this result (run_job, reuse=True)
     rec["wall_clock_s_job"] = wall  # searches share one job graph: this is the job's time
     folder = out / spec.label
-    if spec.save_piles:
+    if spec.save_piles and not job.plots:  # with plots, write_search_outputs stores them
         write_heightfields(folder / "piles.zarr",
                            {"predicted": result.states,
                             "executed": [hf] + [e.after for e in executed]},

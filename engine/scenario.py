@@ -68,29 +68,57 @@ class PileSource:
 
 
 def _zarr_heights(path: Path, array: str | None, origin):
+    """Heights [ny, nx] m and origin (x m, y m) of a Zarr array; InputError naming the store."""
     import zarr
 
     try:
         node = zarr.open(str(path), mode="r")
-        group = array is None and not isinstance(node, zarr.Array)
+        group = not isinstance(node, zarr.Array)
         names = ", ".join(sorted(node.array_keys())) if group else ""
     except (KeyError, ValueError, OSError, TypeError) as exc:
         raise InputError(f"cannot read a heightfield from Zarr store {path}: {exc}") from None
-    if group:
+    if group and array is None:
         raise InputError(f"{path} is a Zarr group: name its heightfield array (`wlplan plan "
                          f"--array NAME`, or array = \"NAME\" in a job); arrays in it: "
                          f"{names or 'none'}")
+    if array is not None and not group:
+        raise InputError(f"{path} is a single Zarr array, not a group: it has no array "
+                         f"{array!r} (leave the array name out)")
     try:
-        arr = node if array is None else node[array]
-        z = np.asarray(arr[...])
-        origin = arr.attrs.get("origin", origin)
+        arr = node if array is None else node.get(array)
     except (KeyError, ValueError, OSError, TypeError) as exc:
         raise InputError(f"cannot read a heightfield from Zarr store {path}: {exc}") from None
+    if not isinstance(arr, zarr.Array):
+        raise InputError(f"{path} has no array {array!r}; arrays in it: {names or 'none'}")
+    # A chunk that is not there reads as the fill value: that is Zarr's own encoding of
+    # an all-fill chunk (zarr 3 skips writing those by default), so flat ground at 0 m
+    # may have no chunk file, and a store cannot tell that from a lost one.
+    try:
+        z = np.asarray(arr[...])
+        origin = arr.attrs.get("origin", origin)
+    except Exception as exc:  # noqa: BLE001 - codecs raise anything (zstd: RuntimeError)
+        raise InputError(f"cannot read a heightfield from Zarr store {path}: damaged data "
+                         f"({type(exc).__name__}: {exc})") from None
     if (not isinstance(origin, list | tuple) or len(origin) != 2
             or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in origin)):
         raise InputError(f"{path}: the 'origin' attribute must be two numbers (x m, y m), "
                          f"got {origin!r}")
     return z, tuple(origin)
+
+
+# Only the ratios of the weights matter (scaling all three scales every cost alike), so
+# a bound loses nothing; it keeps the costs (a few units per cycle per unit weight, 86
+# at most for an empty bucket) far from float overflow: at 1e308 every cost was inf
+# and the chosen candidate arbitrary.
+MAX_WEIGHT = 1e6
+
+
+def _compact(values) -> str:
+    """A tuple of numbers printed short (1e308 as 1e+308, not 309 digits)."""
+    try:
+        return "(" + ", ".join(f"{float(v):.4g}" for v in values) + ")"
+    except (TypeError, ValueError):
+        return repr(values)
 
 
 @dataclass(frozen=True)
@@ -106,8 +134,10 @@ class Scenario:
 
     def __post_init__(self) -> None:
         w = tuple(float(v) for v in self.weights)
-        if len(w) != 3 or not all(math.isfinite(v) and v >= 0 for v in w) or not any(w):
-            raise InputError(f"weights must be 3 finite non-negative numbers, got {self.weights}")
+        if (len(w) != 3 or not all(math.isfinite(v) and 0 <= v <= MAX_WEIGHT for v in w)
+                or not any(w)):
+            raise InputError(f"weights must be 3 numbers in [0, {MAX_WEIGHT:g}], not all 0, "
+                             f"got {_compact(self.weights)}")
         object.__setattr__(self, "weights", w)
         object.__setattr__(self, "receiver", tuple(float(v) for v in self.receiver))
 
@@ -142,11 +172,29 @@ def vturn_table_for(scenario: Scenario, cache_dir: Path, *, progress: bool = Tru
     A scenario other than the reference one gets its own table under ``cache_dir``
     (keyed by its parameter hash), so the shipped table is never overwritten.
     """
+    from models.vturn_table import VTurnTable
+
+    own = _own_table(scenario, cache_dir)
+    if own is None:
+        return VTurnTable.open_or_build(progress=progress)
+    path, grid = own
+    return VTurnTable.open_or_build(path, grid=grid, dump_pose=scenario.receiver,
+                                    progress=progress)
+
+
+def vturn_table_path(scenario: Scenario, cache_dir: Path) -> Path | None:
+    """Where ``vturn_table_for`` keeps this scenario's own table; None: the shipped one."""
+    own = _own_table(scenario, cache_dir)
+    return None if own is None else own[0]
+
+
+def _own_table(scenario: Scenario, cache_dir: Path):
+    """(path, grid) of the table this scenario needs under ``cache_dir``, or None."""
     from models.vturn import DEFAULT_PARAMS
-    from models.vturn_table import DEFAULT_GRID, TableGrid, VTurnTable, table_hash
+    from models.vturn_table import DEFAULT_GRID, TableGrid, table_hash
 
     if scenario.receiver == tuple(RECEIVER_POSE) and scenario.region == DIG_REGION:
-        return VTurnTable.open_or_build(progress=progress)
+        return None
     r, g = scenario.region, DEFAULT_GRID
     step = (g.x[1] - g.x[0], g.y[1] - g.y[0])
     nx = max(2, int(math.ceil((r.x_max - r.x_min) / step[0])) + 1)
@@ -155,6 +203,4 @@ def vturn_table_for(scenario: Scenario, cache_dir: Path, *, progress: bool = Tru
     grid = TableGrid.regular(x=(r.x_min, r.x_max, nx), y=(r.y_min, r.y_max, ny), theta_deg=th,
                              mass=(g.mass[0], g.mass[-1], len(g.mass)))
     key = table_hash(DEFAULT_PARAMS, grid, scenario.receiver)[:16]
-    path = Path(cache_dir) / f"vturn_table-{key}.zarr"
-    return VTurnTable.open_or_build(path, grid=grid, dump_pose=scenario.receiver,
-                                    progress=progress)
+    return Path(cache_dir) / f"vturn_table-{key}.zarr", grid

@@ -30,6 +30,7 @@ from models.window import PHI_WINDOW, PSI_WINDOW, cutout
 LOADINGS_PER_PILE = 31  # samples per episode: piles changed by 0–30 earlier loadings
 FIRST_TRAIN_PILE = 100  # training piles are seeds 100, 101, ...; 0–9 stay unseen
 POSE_JITTER = (0.15, math.radians(5.0))  # m, rad: uniform ± around a listup pose
+MAX_WORKERS_PER_CPU = 4  # more processes than this only cost memory and PIDs
 
 # name: (per-sample shape, dtype). Windows in metres; pose (x m, y m, θ rad).
 FIELDS = {
@@ -115,25 +116,139 @@ def _episode(spec: DatasetSpec, e: int) -> tuple[int, dict]:
     return e, sample_episode(spec.first_pile + e, rng_seed=spec.seed, n=b - a)
 
 
-def _open_store(path: Path, spec: DatasetSpec):
-    """The store at ``path``, created for ``spec`` or checked against it on resume."""
+def _one_line(exc: Exception) -> str:
+    """``Type: message`` of ``exc`` on one line, cut to 200 characters, for an InputError."""
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:200]
+
+
+def _read(arr, path: Path, name: str) -> np.ndarray:
+    """All of array ``name``; codec or I/O failures become an InputError naming it."""
+    try:
+        return np.asarray(arr[...])
+    except Exception as exc:  # a cut or garbled chunk: Zstd/codec RuntimeError, OSError, ...
+        raise InputError(f"{path}: field {name} cannot be read ({_one_line(exc)})") from None
+
+
+def _check_arrays(g, path: Path, *, per_pile=None) -> int:
+    """Check every FIELDS array and ``done`` against FIELDS; returns the sample count N.
+
+    Shapes [N, *shape] with one N for all, dtypes as in FIELDS, ``done`` bool
+    [ceil(N / per_pile)] and, with ``per_pile`` given, chunks of one episode.
+    """
     import zarr
 
+    arrays, missing = {}, []
+    for name in (*FIELDS, "done"):
+        try:
+            arrays[name] = g[name]
+        except KeyError:
+            missing.append(name)
+        except Exception as exc:  # broken zarr.json of the array
+            raise InputError(f"{path}: field {name} cannot be read ({_one_line(exc)})") from None
+    if missing:
+        raise InputError(f"{path} is not a wlplan dataset (no {', '.join(missing)}); make one "
+                         "with `wlplan dataset`")
+    n = None
+    for name, (shape, dtype) in FIELDS.items():
+        arr = arrays[name]
+        if not isinstance(arr, zarr.Array):
+            raise InputError(f"{path}: field {name} is not an array")
+        if n is None:
+            n = arr.shape[0] if arr.ndim else None
+        want = (n, *shape)
+        if arr.shape != want or np.dtype(arr.dtype) != np.dtype(dtype):
+            raise InputError(f"{path}: field {name} is {arr.dtype} {list(arr.shape)}, expected "
+                             f"{dtype} {list(want)}")
+        if per_pile is not None and arr.chunks != (per_pile, *shape):
+            raise InputError(f"{path}: field {name} has chunks {list(arr.chunks)}, expected "
+                             f"{[per_pile, *shape]}")
+    done = arrays["done"]
+    if per_pile is None:
+        per_pile = g.attrs.get("per_pile")
+    episodes = -(-n // per_pile) if isinstance(per_pile, int) and per_pile >= 1 else None
+    if (not isinstance(done, zarr.Array) or done.ndim != 1 or done.dtype != np.bool_
+            or (episodes is not None and done.shape != (episodes,))):
+        raise InputError(f"{path}: field done is not a bool array of one entry per pile")
+    return n
+
+
+def _open_store(path: Path, spec: DatasetSpec):
+    """The store at ``path`` and its ``done`` [episodes], created for ``spec`` or resumed.
+
+    A new store is built in a sibling temp folder and renamed into place, so an
+    existing path is never written into unless it already is a wlplan dataset of
+    this ``spec`` (an empty folder counts as new). On resume, the arrays are
+    checked against FIELDS, and a ticked-off episode with a chunk missing from
+    any array is unticked, to be recomputed (the data are seeded, so that
+    restores exactly what was lost).
+    """
     want = {"samples": spec.samples, "seed": spec.seed, "first_pile": spec.first_pile,
             "per_pile": spec.per_pile}
-    if path.exists():
-        g = zarr.open_group(str(path), mode="a")
+    if path.is_dir() and not any(path.iterdir()):
+        return _create_store(path, spec, want), np.zeros(spec.episodes, bool)
+    if path.exists() or path.is_symlink():
+        return _resume_store(path, spec, want)
+    for p in path.parents:
+        if p.exists():
+            if not p.is_dir():
+                raise InputError(f"cannot create dataset {path}: {p} exists and is not a folder")
+            break
+    return _create_store(path, spec, want), np.zeros(spec.episodes, bool)
+
+
+def _create_store(path: Path, spec: DatasetSpec, want: dict):
+    import shutil
+
+    import zarr
+
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        g = zarr.open_group(str(tmp), mode="w")
+        for name, (shape, dtype) in FIELDS.items():
+            g.create_array(name, shape=(spec.samples, *shape), chunks=(spec.per_pile, *shape),
+                           dtype=dtype, fill_value=0)
+        g.create_array("done", shape=(spec.episodes,), chunks=(1,), dtype="bool",
+                       fill_value=False)
+        g.attrs.update(want)
+        os.replace(tmp, path)  # over an empty folder, too
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise InputError(f"cannot create dataset {path}: {exc.strerror or exc}") from None
+    return zarr.open_group(str(path), mode="r+")
+
+
+def _resume_store(path: Path, spec: DatasetSpec, want: dict):
+    import tempfile
+
+    import zarr
+    from zarr.errors import ContainsArrayError, GroupNotFoundError
+
+    foreign = InputError(f"{path} exists and is not a wlplan dataset; choose another --out")
+    try:
+        g = zarr.open_group(str(path), mode="r")  # "r": nothing is written into a foreign path
         have = {k: g.attrs.get(k) for k in want}
-        if have != want:
-            raise InputError(f"{path} holds a different dataset {have}; asked for {want}")
-        return g
-    g = zarr.open_group(str(path), mode="w")
-    for name, (shape, dtype) in FIELDS.items():
-        g.create_array(name, shape=(spec.samples, *shape), chunks=(spec.per_pile, *shape),
-                       dtype=dtype, fill_value=0)
-    g.create_array("done", shape=(spec.episodes,), chunks=(1,), dtype="bool", fill_value=False)
-    g.attrs.update(want)
-    return g
+    except (GroupNotFoundError, ContainsArrayError, NotADirectoryError):
+        raise foreign from None
+    except Exception as exc:  # broken zarr.json, unreadable folder
+        raise InputError(f"{path}: cannot read the Zarr store ({_one_line(exc)})") from None
+    if None in have.values():
+        raise foreign
+    if have != want:
+        raise InputError(f"{path} holds a different dataset {have}; asked for {want}")
+    _check_arrays(g, path, per_pile=spec.per_pile)
+    done = _read(g["done"], path, "done").astype(bool)
+    for e in np.flatnonzero(done):
+        for name, (shape, _) in FIELDS.items():
+            key = g[name].metadata.encode_chunk_key((int(e), *(0,) * len(shape)))
+            if not (path / name / key).is_file():
+                done[e] = False
+    try:  # the first chunk write would be the first to find out
+        os.rmdir(tempfile.mkdtemp(dir=path, prefix=".write-probe-"))
+        return zarr.open_group(str(path), mode="r+"), done
+    except OSError as exc:
+        raise InputError(f"cannot write to dataset {path}: {exc.strerror or exc}") from None
 
 
 def generate(path, spec: DatasetSpec, *, workers: int | None = None,
@@ -146,9 +261,16 @@ def generate(path, spec: DatasetSpec, *, workers: int | None = None,
     """
     from tqdm import tqdm
 
-    g = _open_store(Path(path), spec)
-    todo = [e for e in range(spec.episodes) if not g["done"][e]]
-    workers = workers or os.cpu_count() or 1
+    limit = MAX_WORKERS_PER_CPU * (os.cpu_count() or 1)
+    if workers is not None and not 1 <= workers <= limit:
+        raise InputError(f"workers must be in 1..{limit} ({MAX_WORKERS_PER_CPU} per CPU), "
+                         f"got {workers}")
+    g, done = _open_store(Path(path), spec)
+    todo = [e for e in range(spec.episodes) if not done[e]]
+    if not todo:
+        return 0
+    # a process pool starts all its workers up front, whether or not there is work for them
+    workers = min(workers or os.cpu_count() or 1, len(todo))
     left = sum(b - a for a, b in map(spec.rows, todo))
     bar = tqdm(total=spec.samples, initial=spec.samples - left, unit="loading",
                disable=not progress)
@@ -158,7 +280,9 @@ def generate(path, spec: DatasetSpec, *, workers: int | None = None,
             e, data = fut.result()
             a, b = spec.rows(e)
             for name in FIELDS:
-                g[name][a:b] = data[name]
+                # an all-zero chunk (step 0 of one-loading piles, say) is stored too, so
+                # that a missing chunk always means lost data
+                g[name].with_config({"write_empty_chunks": True})[a:b] = data[name]
             g["done"][e] = True
             bar.update(b - a)
     bar.close()
@@ -166,7 +290,12 @@ def generate(path, spec: DatasetSpec, *, workers: int | None = None,
 
 
 def load(path) -> dict:
-    """Every field of a complete store as in-memory arrays [N, ...]."""
+    """Every field of a complete store as in-memory arrays [N, ...], checked against FIELDS.
+
+    Refused with an InputError naming the store and field: a missing or
+    misshapen array, a missing chunk (Zarr would read it back as zeros), a chunk
+    that cannot be decoded, and NaN or inf in a float field.
+    """
     import zarr
 
     path = Path(path)
@@ -174,16 +303,24 @@ def load(path) -> dict:
         raise InputError(f"dataset not found: {path}")
     try:
         g = zarr.open_group(str(path), mode="r")
-        names = set(g.keys())
+        g.attrs.get("per_pile")
     except Exception as exc:  # not a Zarr group, or a damaged one
-        raise InputError(f"{path} is not a readable Zarr store ({type(exc).__name__}: "
-                         f"{exc})") from None
-    missing = sorted({"done", *FIELDS} - names)
-    if missing:
-        raise InputError(f"{path} is not a wlplan dataset (no {', '.join(missing)}); make one "
-                         "with `wlplan dataset`")
-    done = np.asarray(g["done"][:])
+        raise InputError(f"{path} is not a readable Zarr store ({_one_line(exc)})") from None
+    _check_arrays(g, path)
+    done = _read(g["done"], path, "done")
     if not done.all():
         raise InputError(f"{path} is incomplete ({int(done.sum())}/{done.size} piles); "
                          "rerun `wlplan dataset` with the same arguments to finish it")
-    return {name: np.asarray(g[name][:]) for name in FIELDS}
+    out = {}
+    for name, (_, dtype) in FIELDS.items():
+        arr = g[name]
+        if arr.nchunks_initialized != arr.nchunks:
+            raise InputError(f"{path}: field {name} is missing "
+                             f"{arr.nchunks - arr.nchunks_initialized} of {arr.nchunks} chunks; "
+                             "rerun `wlplan dataset` with the same arguments to recompute them")
+        out[name] = _read(arr, path, name)
+        if np.dtype(dtype).kind == "f" and not np.isfinite(out[name]).all():
+            bad = ~np.isfinite(out[name]).reshape(len(out[name]), -1).all(axis=1)
+            raise InputError(f"{path}: field {name} holds NaN or inf in {int(bad.sum())} "
+                             f"samples (first: row {int(np.argmax(bad))})")
+    return out

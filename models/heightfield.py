@@ -104,7 +104,7 @@ def check_pose(hf: Heightfield, pose, *, margin: float = 0.0, what: str = "dig p
     if not hf.contains(x, y, margin):
         x_min, x_max, y_min, y_max = hf.extent
         raise InputError(
-            f"{what} ({x:.2f}, {y:.2f}) is off the map or within {margin:.1f} m of its border "
+            f"{what} ({x:.4g}, {y:.4g}) is off the map or within {margin:.1f} m of its border "
             f"(map x {x_min:.1f}..{x_max:.1f} m, y {y_min:.1f}..{y_max:.1f} m)"
         )
     return x, y, th

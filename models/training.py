@@ -12,6 +12,10 @@ from __future__ import annotations
 
 import copy
 import json
+import math
+import os
+import shutil
+import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,14 +31,19 @@ from models.window import PHI_WINDOW
 
 CONFIG_FILE = "world_model.json"
 PHI_FILE, PSI_FILE = "phi.pt", "psi.pt"
+# What the run was asked to write where, and how long it took: kept out of CONFIG_FILE,
+# which the model identity hashes, so equal seeds and data give equal identities.
+LOG_FILE = "train_log.json"
+WEIGHTS_FILES = (CONFIG_FILE, PHI_FILE, PSI_FILE, LOG_FILE)
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One ``wlplan train`` run; saved whole next to the weights."""
+    """One ``wlplan train`` run; saved next to the weights (``out`` in LOG_FILE, the rest in
+    CONFIG_FILE)."""
 
     data: str  # path of the Zarr dataset
-    out: str  # folder for phi.pt, psi.pt, world_model.json
+    out: str  # folder for phi.pt, psi.pt, world_model.json, train_log.json
     seed: int = 0  # split, initialisation and batch order
     val_fraction: float = 0.1  # of the piles
     test_fraction: float = 0.1  # of the piles
@@ -55,8 +64,12 @@ class TrainConfig:
         for name in ("epochs_psi", "epochs_phi", "patience", "batch", "threads"):
             if getattr(self, name) < 1:
                 raise InputError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if not self.lr > 0:
-            raise InputError(f"lr must be positive, got {self.lr}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise InputError(f"lr must be positive and finite, got {self.lr}")
+        if not (math.isfinite(self.volume_weight) and self.volume_weight >= 0):
+            raise InputError(f"volume_weight must be >= 0 and finite, got {self.volume_weight}")
+        if self.seed < 0:
+            raise InputError(f"seed must be non-negative, got {self.seed}")
 
 
 def split_by_pile(piles: np.ndarray, *, seed: int, val: float, test: float) -> dict:
@@ -92,8 +105,13 @@ def _mirror(x: torch.Tensor, flip: torch.Tensor) -> torch.Tensor:
     return torch.where(flip[:, None, None], x.flip(-1), x)
 
 
-def _fit(model, loss_fn, tensors, masks, cfg: TrainConfig, epochs: int, rng, log) -> dict:
-    """Adam + cosine decay, early stopping on validation loss; keeps the best state."""
+def _fit(model, loss_fn, tensors, masks, cfg: TrainConfig, epochs: int, rng, log, *,
+         name: str = "model") -> dict:
+    """Adam + cosine decay, early stopping on validation loss; keeps the best state.
+
+    A non-finite validation loss is an InputError: the best state would then be
+    the untrained initialisation, which must not be saved as a trained model.
+    """
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs, eta_min=0.05 * cfg.lr)
     train = [t[masks["train"]] for t in tensors]
@@ -112,6 +130,9 @@ def _fit(model, loss_fn, tensors, masks, cfg: TrainConfig, epochs: int, rng, log
         sched.step()
         history.append(_eval_loss(model, loss_fn, val, cfg.batch))
         log(f"epoch {epoch:3d}  val loss {history[-1]:.5f}  ({time.perf_counter() - t0:.0f} s)")
+        if not math.isfinite(history[-1]):
+            raise InputError(f"{name} training diverged: validation loss {history[-1]} after "
+                             f"epoch {epoch} (lr {cfg.lr}); try a smaller --lr")
         if history[-1] < best:
             best, best_state, bad = history[-1], copy.deepcopy(model.state_dict()), 0
         else:
@@ -153,9 +174,14 @@ def _phi_loss(model: Phi, h, a, dh, *, flip, volume_weight: float = 1.0):
 
 
 def train(cfg: TrainConfig, *, log=print) -> dict:
-    """Train ψ then φ on ``cfg.data``, write weights + config to ``cfg.out``; returns the report."""
+    """Train ψ then φ on ``cfg.data``, write weights + config to ``cfg.out``; returns the report.
+
+    The report is CONFIG_FILE's ``report``; the output path and the wall-clock
+    seconds of each fit go to LOG_FILE only.
+    """
     from models.dataset import load
 
+    check_out(cfg.out)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
@@ -171,7 +197,8 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
     psi.y_mean.copy_(y[tr].mean(0))
     psi.y_std.copy_(y[tr].std(0).clamp_min(1e-6))
     log(f"psi: {n_params(psi)} parameters")
-    psi_fit = _fit(psi, _psi_loss, (h_psi, a, y), masks, cfg, cfg.epochs_psi, rng, log)
+    psi_fit = _fit(psi, _psi_loss, (h_psi, a, y), masks, cfg, cfg.epochs_psi, rng, log,
+                   name="psi")
 
     phi = Phi(cfg.phi)
     phi.delta_scale.fill_(float(dh[tr].std().clamp_min(1e-4)))
@@ -180,18 +207,22 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
         return _phi_loss(m, h, a_, dh_, flip=flip, volume_weight=cfg.volume_weight)
 
     log(f"phi: {n_params(phi)} parameters")
-    phi_fit = _fit(phi, phi_loss, (h_phi, a, dh), masks, cfg, cfg.epochs_phi, rng, log)
+    phi_fit = _fit(phi, phi_loss, (h_phi, a, dh), masks, cfg, cfg.epochs_phi, rng, log,
+                   name="phi")
 
     test = {k: v[masks["test"]] for k, v in d.items()}
+    train_config = _jsonable(asdict(cfg))
+    run_log = {"out": train_config.pop("out"),
+               "seconds": {"psi": psi_fit.pop("seconds"), "phi": phi_fit.pop("seconds")}}
     report = {
-        "train_config": _jsonable(asdict(cfg)),
+        "train_config": train_config,
         "samples": {k: int(v.sum()) for k, v in masks.items()},
         "piles": {k: sorted(int(p) for p in np.unique(d["pile"][v])) for k, v in masks.items()},
         "params": {"phi": n_params(phi), "psi": n_params(psi)},
         "fit": {"psi": psi_fit, "phi": phi_fit},
         "test": accuracy(phi, psi, test),
     }
-    save(cfg.out, phi, psi, report)
+    save(cfg.out, phi, psi, report, log=run_log)
     return report
 
 
@@ -252,27 +283,113 @@ def accuracy(phi: Phi, psi: Psi, d: dict, *, density: float = SOIL_DENSITY) -> d
     }
 
 
-def save(out, phi: Phi, psi: Psi, report: dict) -> None:
-    """Plain state dicts (load with ``weights_only=True``) and one JSON of configs + report."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    torch.save(phi.state_dict(), out / PHI_FILE)
-    torch.save(psi.state_dict(), out / PSI_FILE)
-    cfg = {"phi": config_dict(phi.cfg), "psi": config_dict(psi.cfg), "report": report}
-    (out / CONFIG_FILE).write_text(json.dumps(cfg, indent=1) + "\n")
+def check_out(out) -> None:
+    """Refuse, before training, a weights folder ``out`` that :func:`save` could not replace.
+
+    ``save`` swaps in a whole new folder, so an existing ``out`` may hold only
+    WEIGHTS_FILES (anything else would be lost), and the folder it is in must be
+    writable (probed by creating a temp folder there).
+    """
+    given, out = Path(out), Path(out).resolve()
+    if out.exists():
+        if not out.is_dir():
+            raise InputError(f"weights folder {given}: exists and is not a folder")
+        other = sorted(p.name for p in out.iterdir() if p.name not in WEIGHTS_FILES)
+        if other:
+            raise InputError(f"weights folder {given} holds files that are not weights "
+                             f"({', '.join(other[:3])}{', ...' if len(other) > 3 else ''}); "
+                             "choose an empty or new folder")
+    base = next(p for p in out.parents if p.exists())
+    if not base.is_dir():
+        raise InputError(f"weights folder {given}: {base} exists and is not a folder")
+    try:
+        os.rmdir(tempfile.mkdtemp(dir=base, prefix=".wlplan-write-probe-"))
+    except OSError as exc:
+        raise InputError(f"weights folder {given}: cannot write in {base} "
+                         f"({exc.strerror or exc})") from None
+
+
+def save(out, phi: Phi, psi: Psi, report: dict, *, log: dict | None = None) -> None:
+    """Plain state dicts (load with ``weights_only=True``), one JSON of configs + report, and
+    ``log`` (if given) as LOG_FILE.
+
+    Atomic: the files are written to a sibling temp folder that then replaces
+    ``out`` whole, so a failure leaves the old folder as it was. Any other file in
+    an existing ``out`` is refused by :func:`check_out` rather than lost.
+    """
+    check_out(out)
+    out = Path(out).resolve()  # a symlinked folder keeps its link
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    moved = False
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.rmtree(tmp, ignore_errors=True)
+        tmp.mkdir()
+        torch.save(phi.state_dict(), tmp / PHI_FILE)
+        torch.save(psi.state_dict(), tmp / PSI_FILE)
+        cfg = {"phi": config_dict(phi.cfg), "psi": config_dict(psi.cfg), "report": report}
+        (tmp / CONFIG_FILE).write_text(json.dumps(cfg, indent=1) + "\n")
+        if log is not None:
+            (tmp / LOG_FILE).write_text(json.dumps(log, indent=1) + "\n")
+        # a folder cannot be renamed over a non-empty one: move the old one aside first
+        if out.exists():
+            os.replace(out, old)
+            moved = True
+        os.replace(tmp, out)
+    except BaseException:
+        if moved and not out.exists():
+            os.replace(old, out)
+        raise
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _one_line(exc: Exception) -> str:
+    """``Type: message`` of ``exc`` on one line, cut to 200 characters, for an InputError."""
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:200]
 
 
 def load_networks(folder) -> tuple[Phi, Psi, dict]:
-    """φ, ψ (eval mode) and the JSON config from a weights folder."""
+    """φ, ψ (eval mode) and the JSON config from a weights folder.
+
+    A malformed file (bad JSON, unknown config keys, junk or mismatched state
+    dict, NaN weights) is an InputError naming it.
+    """
     folder = Path(folder)
     for name in (CONFIG_FILE, PHI_FILE, PSI_FILE):
         if not (folder / name).exists():
             raise InputError(f"world-model weights incomplete: {folder / name} not found")
-    cfg = json.loads((folder / CONFIG_FILE).read_text())
-    phi = Phi(PhiConfig(**{k: tuple(v) if isinstance(v, list) else v
-                           for k, v in cfg["phi"].items()}))
-    psi = Psi(PsiConfig(**{k: tuple(v) if isinstance(v, list) else v
-                           for k, v in cfg["psi"].items()}))
-    phi.load_state_dict(torch.load(folder / PHI_FILE, weights_only=True))
-    psi.load_state_dict(torch.load(folder / PSI_FILE, weights_only=True))
-    return phi.eval(), psi.eval(), cfg
+    cfg = read_config(folder)
+    nets = []
+    for key, net, conf, file in (("phi", Phi, PhiConfig, PHI_FILE),
+                                 ("psi", Psi, PsiConfig, PSI_FILE)):
+        try:
+            model = net(conf(**{k: tuple(v) if isinstance(v, list) else v
+                                for k, v in cfg[key].items()}))
+        except Exception as exc:  # missing section, unknown key, impossible sizes
+            raise InputError(f"{folder / CONFIG_FILE}: not a valid {key} config "
+                             f"({_one_line(exc)})") from None
+        try:
+            model.load_state_dict(torch.load(folder / file, weights_only=True))
+        except Exception as exc:  # junk bytes, another network's state dict, a folder
+            raise InputError(f"{folder / file}: not a valid {key} state dict for "
+                             f"{CONFIG_FILE} ({_one_line(exc)})") from None
+        if not all(torch.isfinite(t).all() for t in model.state_dict().values()
+                   if t.is_floating_point()):
+            raise InputError(f"{folder / file}: holds NaN or inf weights")
+        nets.append(model.eval())
+    return nets[0], nets[1], cfg
+
+
+def read_config(folder) -> dict:
+    """CONFIG_FILE of a weights folder as a dict; unreadable or bad JSON is an InputError."""
+    path = Path(folder) / CONFIG_FILE
+    try:
+        cfg = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path}: not a readable JSON file ({_one_line(exc)})") from None
+    if not isinstance(cfg, dict):
+        raise InputError(f"{path}: not a world-model config (a JSON object expected)")
+    return cfg

@@ -26,15 +26,33 @@ def pose_from_args(x: float, y: float, theta_deg: float) -> tuple[float, float, 
     return (float(x), float(y), math.radians(math.remainder(float(theta_deg), 360.0)))
 
 
-def check_out_dir(path, option: str = "--out") -> None:
-    """Refuse, before any work, a results folder that cannot be one (a file is in the way)."""
+def check_out_dir(path, option: str = "--out", *, shown=None) -> None:
+    """Refuse, before any work, a results folder that cannot be one: a file is in the way,
+    or the deepest folder of it that exists cannot be written.
+
+    ``shown``: the path the user gave, for the message (default ``path``).
+    """
+    import os
+    import tempfile
     from pathlib import Path
 
     from models.errors import InputError
 
     path = Path(path)
+    given = f"{option} {path if shown is None else shown}"
     for p in (path, *path.parents):
         if p.exists():
             if not p.is_dir():
-                raise InputError(f"{option} {path}: {p} exists and is not a folder")
+                raise InputError(f"{given}: {p} exists and is not a folder")
             break
+    else:
+        return  # not even the current folder exists: nothing to check against
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise InputError(f"{given}: cannot write in {p}: permission denied")
+    # os.access answers yes to root everywhere, and for /proc or /sys: try for real
+    # (the probe is removed at once, so a refused command still leaves nothing behind)
+    try:
+        os.rmdir(tempfile.mkdtemp(dir=p, prefix=".wlplan-probe-"))
+    except OSError as exc:
+        raise InputError(f"{given}: cannot write in {p}: "
+                         f"{exc.strerror or exc}") from None

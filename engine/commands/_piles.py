@@ -1,4 +1,4 @@
-"""Loading a pile for a CLI command: a reference seed or a ``.npy`` heightfield."""
+"""Loading a pile for a CLI command: a reference seed, a ``.npy`` or a Zarr heightfield."""
 
 from __future__ import annotations
 
@@ -12,8 +12,9 @@ def add_pile_args(parser) -> None:
     g = parser.add_mutually_exclusive_group()
     g.add_argument("--seed", type=int, default=0, help="reference pile seed (0-9: the ten piles)")
     g.add_argument(
-        "--pile", type=Path, metavar="FILE.npy",
-        help="heightfield [ny, nx] in metres on the reference map's grid",
+        "--pile", type=Path, metavar="FILE",
+        help="heightfield [ny, nx] in metres: a .npy on the reference map's grid, or a Zarr "
+             "array store (its 'origin' attribute places it)",
     )
 
 

@@ -13,7 +13,9 @@ def register(sub) -> None:
                    help="pile seed of the first episode (0-9 are the evaluation piles)")
     p.add_argument("--per-pile", type=int, default=31,
                    help="chained loadings per pile (0 .. per-pile-1 earlier loadings)")
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes (default: all cores; at most 4 per core, never more "
+                        "than piles to compute)")
     p.add_argument("--out", type=Path, required=True, metavar="DIR.zarr")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)

@@ -28,10 +28,16 @@ def register(sub) -> None:
                    help="also the accuracy on the held-out test piles of this dataset "
                         "(the split the weights' world_model.json records)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    import sys
+    from functools import partial
+
+    from tqdm import tqdm
+
     from models.errors import InputError
     from models.neural import NeuralWorldModel
 
@@ -39,16 +45,22 @@ def run(args) -> int:
                              ("--rollout", args.rollout, 0), ("--seed", args.seed, 0)):
         if value < low:
             raise InputError(f"{name} must be >= {low}, got {value}")
+    if -(-args.samples // args.per_pile) > 999:
+        # fresh pile seeds are BASE + 1000·seed + k, and k = 999 is the rollout's pile
+        raise InputError(f"--samples / --per-pile may need at most 999 fresh piles, got "
+                         f"{-(-args.samples // args.per_pile)}; raise --per-pile")
     model = NeuralWorldModel.load(args.weights)
     test = _test_split(args.test_data, args.weights) if args.test_data else None
-    samples, states = _fresh(args.samples, args.seed, args.per_pile)
+    bar = partial(tqdm, disable=args.quiet, file=sys.stderr, leave=False)
+    samples, states = _fresh(args.samples, args.seed, args.per_pile, bar=bar)
     out = {"weights": model.identity, "seed": args.seed, "samples": args.samples,
-           "accuracy": _accuracy(model, samples), "optimal_action": _action_check(model, states)}
+           "accuracy": _accuracy(model, samples),
+           "optimal_action": _action_check(model, states, bar=bar)}
     if test is not None:
         out["test_accuracy"] = _accuracy(model, test)
     if args.rollout:
         out["rollout"] = rollout(model, EVAL_PILE_BASE + 1000 * args.seed + 999,
-                                 steps=args.rollout, rng_seed=args.seed)
+                                 steps=args.rollout, rng_seed=args.seed, bar=bar)
     if args.json:
         print(json.dumps(out))
     else:
@@ -56,8 +68,10 @@ def run(args) -> int:
     return 0
 
 
-def _fresh(n: int, seed: int, per_pile: int):
-    """Sample arrays (dataset FIELDS) and the (pile, pose) states of n fresh loadings."""
+def _fresh(n: int, seed: int, per_pile: int, *, bar=None):
+    """Sample arrays (dataset FIELDS) and the (pile, pose) states of n fresh loadings.
+
+    ``bar``: a tqdm-like wrapper for the loop over piles (progress), or None."""
     import numpy as np
 
     from models.dataset import FIELDS, random_loadings
@@ -65,7 +79,8 @@ def _fresh(n: int, seed: int, per_pile: int):
 
     d = {k: [] for k in FIELDS}
     states = []
-    for e in range(-(-n // per_pile)):
+    piles = range(-(-n // per_pile))
+    for e in (piles if bar is None else bar(piles, desc="fresh loadings", unit="pile")):
         k = min(per_pile, n - e * per_pile)
         pile = EVAL_PILE_BASE + 1000 * seed + e
         for step, (hf, pose, a, r) in enumerate(random_loadings(pile, rng_seed=seed, n=k)):
@@ -86,13 +101,14 @@ def _test_split(data: Path, weights) -> dict:
     from models.dataset import load
     from models.errors import InputError
     from models.neural import WEIGHTS_DIR
-    from models.training import CONFIG_FILE
+    from models.training import CONFIG_FILE, read_config
 
-    cfg = json.loads((Path(weights or WEIGHTS_DIR) / CONFIG_FILE).read_text())
+    folder = Path(weights or WEIGHTS_DIR)
+    cfg = read_config(folder)
     try:
-        piles = cfg["report"]["piles"]["test"]
-    except (KeyError, TypeError):
-        raise InputError(f"{CONFIG_FILE} of these weights records no test split") from None
+        piles = [int(p) for p in cfg["report"]["piles"]["test"]]
+    except (KeyError, TypeError, ValueError):
+        raise InputError(f"{folder / CONFIG_FILE} records no test split") from None
     d = load(data)
     keep = np.isin(d["pile"], piles)
     if not keep.any():
@@ -106,7 +122,7 @@ def _accuracy(model, samples) -> dict:
     return accuracy(model.phi, model.psi, samples)
 
 
-def _action_check(model, states) -> dict:
+def _action_check(model, states, *, bar=None) -> dict:
     """Executed wᵀP_load of the optimised action vs the initial guess, same (pile, pose)."""
     import numpy as np
 
@@ -122,7 +138,10 @@ def _action_check(model, states) -> dict:
                   for k in range(4) for sign in (-1.0, 1.0)]
     neighbours = [a for a in neighbours if not np.allclose(a, a0)]
     opt, init, pred_err, headroom = [], [], [], []
-    for hf, pose, a, m in zip(piles, poses, plan.a_load, plan.mass, strict=True):
+    rows = zip(piles, poses, plan.a_load, plan.mass, strict=True)
+    if bar is not None:  # 10 simulated loadings per sample: most of the command's time
+        rows = bar(rows, total=len(piles), desc="action check", unit="sample")
+    for hf, pose, a, m in rows:
         r_opt, r_init = simulate(hf, pose, a), simulate(hf, pose, a0)
         opt.append(float(load_cost(r_opt.mass, r_opt.time, r_opt.work)))
         init.append(float(load_cost(r_init.mass, r_init.time, r_init.work)))
@@ -138,7 +157,7 @@ def _action_check(model, states) -> dict:
             "mass_rel_error_at_optimum": float(np.mean(pred_err))}
 
 
-def rollout(model, pile_seed: int, *, steps: int, rng_seed: int) -> dict:
+def rollout(model, pile_seed: int, *, steps: int, rng_seed: int, bar=None) -> dict:
     """Open-loop Φ from a fresh pile beside the simulator, same poses and actions per step.
 
     Poses are drawn from ``listup`` of the simulator's pile (where a planner that
@@ -161,7 +180,7 @@ def rollout(model, pile_seed: int, *, steps: int, rng_seed: int) -> dict:
     sim = mod = h0
     tan = math.tan(math.radians(REPOSE_ANGLE_DEG))
     rows = []
-    for _ in range(steps):
+    for _ in (range(steps) if bar is None else bar(range(steps), desc="rollout", unit="step")):
         poses = listup(sim)
         pose = poses[rng.integers(len(poses))]
         a = rng.uniform(0.0, 1.0, 4)

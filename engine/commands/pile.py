@@ -10,11 +10,16 @@ from engine.commands._piles import add_pile_args, pile_from_args
 def register(sub) -> None:
     p = sub.add_parser("pile", help="render a pile as a PNG with its listup candidates")
     add_pile_args(p)
-    p.add_argument("--out", type=Path, default=Path("pile.png"), help="PNG to write")
+    p.add_argument("--out", type=Path, default=Path("pile.png"),
+                   help="PNG to write (default pile.png)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    import os
+    import secrets
+
+    from engine.commands._args import check_out_dir
     from engine.plots import plot_pile
     from models.errors import InputError
     from models.listup import listup
@@ -22,10 +27,19 @@ def run(args) -> int:
 
     if args.out.suffix.lower() != ".png":
         raise InputError(f"--out must name a .png file, got {args.out}")
+    if args.out.is_dir():
+        raise InputError(f"--out {args.out} is a folder; name a .png file")
+    check_out_dir(args.out.parent, "--out", shown=args.out)
     hf = pile_from_args(args)
     cands = listup(hf)
     name = f"seed {args.seed}" if args.pile is None else str(args.pile)
-    plot_pile(hf, args.out, region=DIG_REGION, receiver=RECEIVER_POSE, candidates=cands,
-              title=f"pile {name}: {hf.volume():.1f} m3 of soil, {len(cands)} candidates")
+    # drawn beside it and renamed: a failed render leaves an existing PNG as it was
+    tmp = args.out.with_name(f".{args.out.name}.{secrets.token_hex(4)}.png")
+    try:
+        plot_pile(hf, tmp, region=DIG_REGION, receiver=RECEIVER_POSE, candidates=cands,
+                  title=f"pile {name}: {hf.volume():.1f} m3 of soil, {len(cands)} candidates")
+        os.replace(tmp, args.out)
+    finally:
+        tmp.unlink(missing_ok=True)
     print(f"wrote {args.out} ({len(cands)} listup candidates)")
     return 0

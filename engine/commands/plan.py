@@ -17,19 +17,25 @@ def register(sub) -> None:
     p.add_argument("--array", default=None, help="array inside a Zarr --pile store")
     p.add_argument("--strategy", default="greedy",
                    help="nominal, max-loading, greedy or tree (default greedy)")
-    p.add_argument("--depth", type=int, default=None, help="tree depth d (default 4 for tree)")
+    p.add_argument("--depth", type=int, default=None,
+                   help="tree depth d (default 4 for tree; the other strategies take 1 only)")
     p.add_argument("--cycles", type=int, default=15, help="horizon N (default 15)")
     p.add_argument("--receiver", nargs=3, type=finite_float, metavar=("X", "Y", "THETA"),
                    default=(-12.0, -3.0, -30.0), help="dump pose: m, m, deg")
     p.add_argument("--region", nargs=4, type=finite_float,
-                   metavar=("XMIN", "XMAX", "YMIN", "YMAX"), default=(-5.0, 8.0, 0.0, 6.0))
-    p.add_argument("--weights", nargs=3, type=finite_float, default=(2.0, 1.0, 1.0))
+                   metavar=("XMIN", "XMAX", "YMIN", "YMAX"), default=(-5.0, 8.0, 0.0, 6.0),
+                   help="dig region, m (default -5 8 0 6)")
+    p.add_argument("--weights", nargs=3, type=finite_float, default=(2.0, 1.0, 1.0),
+                   metavar=("W_M", "W_T", "W_W"),
+                   help="objective weights on mass, time and work (default 2 1 1)")
     p.add_argument("--closed-loop", action="store_true",
                    help="replan every cycle from the simulated pile")
     p.add_argument("--model", choices=("neural", "oracle"), default="neural",
                    help="world model: the shipped networks, or the simulator itself (slow)")
-    p.add_argument("--evaluator", choices=("batched", "serial"), default="batched")
-    p.add_argument("--out", type=Path, default=Path("out/plan"), help="results folder")
+    p.add_argument("--evaluator", choices=("batched", "serial"), default="batched",
+                   help="batched (default) or one prediction at a time, the paper's way")
+    p.add_argument("--out", type=Path, default=Path("out/plan"),
+                   help="results folder (default out/plan)")
     p.add_argument("--cache-dir", type=Path, default=Path.home() / ".cache" / "wlplan",
                    help="where V-turn tables for non-reference receivers/regions are kept")
     p.add_argument("--json", action="store_true", help="print the result record")
@@ -45,9 +51,9 @@ def run(args) -> int:
     from engine.evaluators import BatchedEvaluator, SerialEvaluator
     from engine.evaluators import run as drive
     from engine.execute import closed_loop, replay
-    from engine.results import record, write_search_outputs
+    from engine.results import check_search_outputs, record, write_search_outputs
     from engine.runner import load_model
-    from engine.scenario import PileSource, Scenario, vturn_table_for
+    from engine.scenario import PileSource, Scenario, vturn_table_for, vturn_table_path
     from engine.search import check_search, plan
     from models.errors import InputError
     from models.scenario import Region
@@ -55,6 +61,7 @@ def run(args) -> int:
     depth = args.depth if args.depth is not None else (4 if args.strategy == "tree" else 1)
     check_search(args.strategy, depth, args.cycles)
     check_out_dir(args.out)
+    check_search_outputs(args.out)
     if args.array is not None and (args.pile is None or str(args.pile).endswith(".npy")):
         raise InputError("--array names an array inside a Zarr --pile; it does not apply to "
                          f"{'a seed' if args.pile is None else args.pile}")
@@ -64,6 +71,9 @@ def run(args) -> int:
     scenario = Scenario(pile=pile, receiver=(rx, ry, math.radians(rth)),
                         region=Region(*args.region), horizon=args.cycles,
                         weights=tuple(args.weights))
+    table = vturn_table_path(scenario, args.cache_dir)
+    if table is not None and not table.exists():  # it will be built and saved there
+        check_out_dir(args.cache_dir, "--cache-dir")
     hf = pile.load()
     scenario.check(hf)  # everything is validated before anything is written
     model = load_model(args.model)
@@ -90,7 +100,7 @@ def run(args) -> int:
     rec["world_model"] = model.identity
     write_search_outputs(args.out, rec, hf, result, executed, scenario)
     if args.json:
-        print(json.dumps(rec))
+        print(json.dumps(rec, allow_nan=False))
     else:
         print_summary(rec, args.out)
     return 0

@@ -43,8 +43,12 @@ def run(args) -> int:
     else:
         cands = listup(hf)
         i = 0 if args.candidate is None else args.candidate
+        if len(cands) == 0:
+            raise InputError("no dig candidates in the dig region: the pile has no edge "
+                             "inside it; give a pose with --dig X Y THETA")
         if not 0 <= i < len(cands):
-            raise InputError(f"candidate {i} does not exist: listup found {len(cands)}")
+            raise InputError(f"candidate {i} does not exist: listup found {len(cands)} "
+                             f"(0..{len(cands) - 1})")
         pose = tuple(cands[i])
     r = simulate(hf, pose, a)
     out = {
@@ -63,7 +67,7 @@ def run(args) -> int:
         },
     }
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(out, allow_nan=False))
         return 0
     print(
         f"dig pose  x {pose[0]:.2f} m  y {pose[1]:.2f} m  heading {math.degrees(pose[2]):.1f} deg"

@@ -5,18 +5,21 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from engine.commands._args import finite_float
+
 
 def register(sub) -> None:
     p = sub.add_parser("train", help="train the neural world model (phi, psi)")
     p.add_argument("--data", type=Path, required=True, metavar="DIR.zarr")
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
-                   help="folder for phi.pt, psi.pt, world_model.json")
+                   help="folder for phi.pt, psi.pt, world_model.json, train_log.json "
+                        "(replaced whole; refused if it holds other files)")
     p.add_argument("--seed", type=int, default=0, help="split, initialisation, batch order")
     p.add_argument("--epochs-psi", type=int, default=30, help="upper bound (early stopping)")
     p.add_argument("--epochs-phi", type=int, default=10, help="upper bound (early stopping)")
     p.add_argument("--patience", type=int, default=4, help="early-stopping patience, epochs")
     p.add_argument("--batch", type=int, default=64)
-    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--lr", type=finite_float, default=1e-3, help="Adam learning rate")
     p.add_argument("--threads", type=int, default=2, help="torch threads")
     p.add_argument("--quiet", action="store_true", help="no per-epoch log")
     p.set_defaults(func=run)
@@ -25,11 +28,12 @@ def register(sub) -> None:
 def run(args) -> int:
     from engine.commands._args import check_out_dir
     from models.errors import InputError
-    from models.training import TrainConfig, train
+    from models.training import TrainConfig, check_out, train
 
     if not args.data.exists():
         raise InputError(f"dataset not found: {args.data}")
     check_out_dir(args.out)
+    check_out(args.out)  # writable and replaceable, before the training, not after
     cfg = TrainConfig(
         data=str(args.data), out=str(args.out), seed=args.seed, epochs_psi=args.epochs_psi,
         epochs_phi=args.epochs_phi, patience=args.patience, batch=args.batch, lr=args.lr,

@@ -29,7 +29,8 @@ def test_dataset_train_eval_model_round_trip(tmp_path):
                "--epochs-phi", "1", "--quiet")
     assert r.returncode == 0, r.stderr
     assert "psi relative error" in r.stdout
-    assert {p.name for p in weights.iterdir()} == {"phi.pt", "psi.pt", "world_model.json"}
+    assert {p.name for p in weights.iterdir()} == {"phi.pt", "psi.pt", "world_model.json",
+                                                 "train_log.json"}
     r = wlplan("eval-model", "--samples", "6", "--seed", "2", "--rollout", "2", "--json",
                "--weights", str(weights))
     assert r.returncode == 0, r.stderr
