@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+EVAL_PILES = 10  # pile seeds 0..9: the paper's ten evaluation piles (SPEC)
+
 
 def register(sub) -> None:
     p = sub.add_parser("dataset", help="generate world-model training data (Zarr)")
@@ -31,6 +33,14 @@ def run(args) -> int:
         raise InputError(f"--workers must be at least 1, got {args.workers}")
     spec = DatasetSpec(samples=args.samples, seed=args.seed, first_pile=args.first_pile,
                        per_pile=args.per_pile)
+    if spec.first_pile < EVAL_PILES:
+        import sys
+
+        # allowed (a study of leakage, say), but a model trained on these has seen the
+        # piles its plans are judged on (docs/world-model.md)
+        print(f"wlplan dataset: warning: pile seeds {spec.first_pile}.."
+              f"{min(EVAL_PILES, spec.first_pile + spec.episodes) - 1} are evaluation piles "
+              "(0-9); --first-pile 100 (the default) keeps them out", file=sys.stderr)
     n = generate(args.out, spec, workers=args.workers, progress=not args.quiet)
     print(f"{args.out}: {spec.samples} loadings on {spec.episodes} piles "
           f"(seeds {spec.first_pile}..{spec.first_pile + spec.episodes - 1}); "

@@ -62,6 +62,7 @@ def test_eval_model_prints_a_table():
         (["train", "--data", "missing.zarr", "--out", "w"], "not found"),
         (["eval-model", "--samples", "0"], ">= 1"),
         (["eval-model", "--samples", "2", "--weights", "nowhere"], "not found"),
+        (["eval-model", "--samples", "1000", "--per-pile", "1"], "at most 999 fresh piles"),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args, message, tmp_path):
@@ -81,3 +82,19 @@ def test_world_model_benchmark_runs(tmp_path):
     assert "ms/candidate" in r.stdout
     assert "check: batched == one at a time (actions, costs to 1e-5): True; phi batched" \
         " == one at a time (heights to 1e-5 m): True" in r.stdout
+
+
+def test_dataset_on_evaluation_piles_warns(tmp_path):
+    r = wlplan("dataset", "--samples", "2", "--per-pile", "1", "--first-pile", "8",
+               "--out", "d.zarr", "--quiet", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "warning: pile seeds 8..9 are evaluation piles" in r.stderr
+
+
+def test_eval_model_shows_progress_unless_quiet():
+    r = wlplan("eval-model", "--samples", "2", "--rollout", "1")
+    assert r.returncode == 0, r.stderr
+    assert "action check" in r.stderr and "rollout" in r.stderr
+    q = wlplan("eval-model", "--samples", "2", "--rollout", "1", "--quiet")
+    assert q.returncode == 0 and "action check" not in q.stderr
+    assert q.stdout == r.stdout  # the bars go to stderr only
