@@ -62,10 +62,20 @@ def run(args) -> int:
         out["rollout"] = rollout(model, EVAL_PILE_BASE + 1000 * args.seed + 999,
                                  steps=args.rollout, rng_seed=args.seed, bar=bar)
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(_nan_to_none(out), allow_nan=False))
     else:
         _print(out)
     return 0
+
+
+def _nan_to_none(v):
+    """``v`` with every NaN float as None: a mean over nothing (no changed cell in a tiny
+    sample) is NaN, which is not JSON."""
+    if isinstance(v, dict):
+        return {k: _nan_to_none(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_nan_to_none(x) for x in v]
+    return None if isinstance(v, float) and v != v else v
 
 
 def _fresh(n: int, seed: int, per_pile: int, *, bar=None):

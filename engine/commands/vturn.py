@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         _plot(direct, args.plot)
         result["plot"] = args.plot
     if args.json:
-        print(json.dumps(result))
+        print(json.dumps(result, allow_nan=False))
     else:
         _print_table(result)
     return 0

@@ -98,3 +98,11 @@ def test_eval_model_shows_progress_unless_quiet():
     q = wlplan("eval-model", "--samples", "2", "--rollout", "1", "--quiet")
     assert q.returncode == 0 and "action check" not in q.stderr
     assert q.stdout == r.stdout  # the bars go to stderr only
+
+
+def test_eval_model_json_has_no_nan():
+    """A mean over no changed cells is NaN; --json writes null there (strict JSON)."""
+    from engine.commands.eval_model import _nan_to_none
+
+    got = _nan_to_none({"a": float("nan"), "b": [1.0, float("nan")], "c": {"d": 2}})
+    assert json.dumps(got, allow_nan=False) == '{"a": null, "b": [1.0, null], "c": {"d": 2}}'
