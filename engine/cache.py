@@ -14,6 +14,7 @@ caller recomputes and overwrites), never used.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -265,8 +266,7 @@ class StateCache:
         jobs = []
         for group, items in self._pending.items():
             if items:
-                jobs.append((group, f"seg-{self._segments:06d}", items))
-                self._segments += 1
+                jobs.append((group, self._reserve(group), items))
         self._pending = {"evals": [], "children": []}
         if not jobs:
             return
@@ -279,6 +279,19 @@ class StateCache:
             self._executor = ThreadPoolExecutor(1, thread_name_prefix="cache-writer")
         self._writer = self._executor.submit(self._write, jobs)
 
+    def _reserve(self, group: str) -> str:
+        """A new segment name, taken by creating its folder: another process sharing the
+        store (``--cache`` across jobs) can never get the same one, and an unindexed
+        folder a killed run left behind is skipped, never overwritten."""
+        while True:
+            name = f"seg-{self._segments:06d}"
+            self._segments += 1
+            try:
+                os.mkdir(self.path / group / name)
+                return name
+            except FileExistsError:
+                continue
+
     def _wait_writer(self) -> None:
         if self._writer is not None:
             writer, self._writer = self._writer, None
@@ -288,8 +301,13 @@ class StateCache:
         lines = []
         for group, name, items in jobs:
             lines += self._write_segment(group, name, items)
-        with open(self.path / "index.jsonl", "a") as f:
-            f.write("".join(json.dumps(e) + "\n" for e in lines))
+        with _locked(self.path), open(self.path / "index.jsonl", "ab+") as f:
+            # A run killed mid-append can leave a last line without its newline: start
+            # on a fresh line, or this append would be glued to it and lost with it.
+            f.seek(0, os.SEEK_END)
+            torn = f.tell() > 0 and (f.seek(-1, os.SEEK_END), f.read(1))[1] != b"\n"
+            f.write((("\n" if torn else "") + "".join(json.dumps(e) + "\n" for e in lines))
+                    .encode())
             f.flush()
             os.fsync(f.fileno())
         for e in lines:
@@ -393,13 +411,13 @@ class StateCache:
             arr = node.create_array(name, shape=stack.shape, dtype=stack.dtype,
                                     chunks=(1, *stack.shape[1:]), shards=stack.shape,
                                     compressors=_children_codec(),
-                                    config={"write_empty_chunks": True}, overwrite=True)
+                                    config={"write_empty_chunks": True})
             arr[...] = stack
             spans = [(i, i + 1) for i in range(len(items))]
         else:
             rows = np.concatenate([d for _, d, _ in items]).reshape(-1, 14)
             arr = node.create_array(name, shape=rows.shape, dtype=rows.dtype,
-                                    chunks=(max(len(rows), 1), 14), overwrite=True)
+                                    chunks=(max(len(rows), 1), 14))
             arr[...] = rows
             at, spans = 0, []
             for _, d, _ in items:
@@ -460,26 +478,58 @@ def disk_usage(path: Path) -> int:
     return sum(f.stat().st_size for f in Path(path).rglob("*") if f.is_file())
 
 
-def prune(path: Path, max_bytes: int) -> tuple[int, int]:
-    """Delete the oldest segments until the store holds at most ``max_bytes``.
+def unindexed_segments(path: Path) -> list[Path]:
+    """Segment folders no index line points to: left by a run killed while writing
+    them, never read, only taking space."""
+    path = Path(path)
+    used = {e["s"] for e in _read_index(path / "index.jsonl").values()}
+    return [e for g in ("evals", "children") if (path / g).is_dir()
+            for e in sorted((path / g).iterdir()) if e.is_dir() and e.name not in used]
 
-    Returns (segments removed, bytes now used). Run it while no job writes to the store.
+
+def prune(path: Path, max_bytes: int) -> tuple[int, int]:
+    """Delete unindexed segments, then the oldest ones, until the store holds at most
+    ``max_bytes``.
+
+    Returns (segments removed, bytes now used). Run it while no job writes to the store
+    (a job's unindexed segment may be one it is writing); the index is rewritten
+    under the store's lock, so a job's index append is not lost.
     """
     path = Path(path)
-    segs = sorted((e.name, e) for g in ("evals", "children") if (path / g).is_dir()
-                  for e in (path / g).iterdir() if e.is_dir())
-    used = disk_usage(path)
-    removed, gone = 0, set()
-    for name, seg in segs:
-        if used <= max_bytes:
-            break
-        used -= disk_usage(seg)
-        shutil.rmtree(seg, ignore_errors=True)
-        gone.add(name)
-        removed += 1
-    if gone:
-        index = {k: e for k, e in _read_index(path / "index.jsonl").items() if e["s"] not in gone}
-        tmp = path / "index.jsonl.tmp"
-        tmp.write_text("".join(json.dumps(e) + "\n" for e in index.values()))
-        os.replace(tmp, path / "index.jsonl")
+    with _locked(path):
+        index = _read_index(path / "index.jsonl")
+        used_names = {e["s"] for e in index.values()}
+        segs = [e for g in ("evals", "children") if (path / g).is_dir()
+                for e in (path / g).iterdir() if e.is_dir()]
+        # garbage first, then oldest first (names count up)
+        segs.sort(key=lambda e: (e.name in used_names, e.name))
+        used = disk_usage(path)
+        removed, gone = 0, set()
+        for seg in segs:
+            if used <= max_bytes:
+                break
+            used -= disk_usage(seg)
+            shutil.rmtree(seg, ignore_errors=True)
+            gone.add(seg.name)
+            removed += 1
+        if gone:
+            index = {k: e for k, e in index.items() if e["s"] not in gone}
+            tmp = path / "index.jsonl.tmp"
+            tmp.write_text("".join(json.dumps(e) + "\n" for e in index.values()))
+            os.replace(tmp, path / "index.jsonl")
     return removed, disk_usage(path)
+
+
+@contextlib.contextmanager
+def _locked(path: Path):
+    """An exclusive lock on the store (``flock`` on ``path/.lock``) for index writes:
+    jobs sharing a ``--cache`` append whole lines in turn, and prune's rewrite of the
+    index does not drop a concurrent append."""
+    import fcntl
+
+    with open(Path(path) / ".lock", "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)

@@ -51,11 +51,15 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     parser = build_parser()
     args = parser.parse_args(argv)
+    previous = _terminate_on_sigterm()
     try:
         return int(args.func(args) or 0)
     except InputError as exc:
         print(f"wlplan {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except _Terminated:
+        print(f"wlplan {args.command}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"wlplan {args.command}: interrupted", file=sys.stderr)
         return 130
@@ -69,6 +73,30 @@ def main(argv: list[str] | None = None) -> int:
         # folder change under a running command
         print(f"wlplan {args.command}: error: {_os_error(exc, args)}", file=sys.stderr)
         return 2
+    finally:
+        if previous is not None:  # main() inside another program (a test): give it back
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread like Ctrl-C, so ``finally`` blocks run (the
+    worker pool's shutdown, the cache's last flush) and the exit is one line, 143."""
+
+
+def _terminate_on_sigterm():
+    """Install the SIGTERM handler; returns the one it replaced (None: none installed)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None  # main() called from a thread: leave the process's handler alone
+
+    def handler(signum, frame):
+        raise _Terminated()
+
+    return signal.signal(signal.SIGTERM, handler)
 
 
 def _os_error(exc: OSError, args) -> str:

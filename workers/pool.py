@@ -19,18 +19,29 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
         # Must precede `import ray`: Ray then binds (and, for a loopback cluster, dials)
         # 127.0.0.1 only, instead of rewriting it to the host's network address.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+    import signal
+
     import ray
 
     if ray.is_initialized():
         return
+    sigterm = signal.getsignal(signal.SIGTERM)
     if address is None:
         # address="local" always starts a fresh Ray, even where RAY_ADDRESS is set or a
         # cluster is registered on this machine (it would reject num_cpus otherwise).
         # At least every core: a later pool in this process may want more workers than
         # the first one did, and actors beyond the CPU count would wait forever.
-        ray.init(address="local", num_cpus=max(workers or 0, os.cpu_count() or 1),
-                 object_store_memory=_object_store_bytes(),
-                 include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+        store = _object_store_bytes()
+        try:
+            ray.init(address="local", num_cpus=max(workers or 0, os.cpu_count() or 1),
+                     object_store_memory=store,
+                     include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+        except BaseException:
+            # Ctrl-C while Ray starts: what it started so far (its agents outlive the
+            # driver otherwise, one still listening on loopback) goes with us.
+            ray.shutdown()
+            raise
+        _restore_sigterm(sigterm)
         return
     check_reachable(address)
     try:
@@ -39,6 +50,21 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
         raise
     except (ConnectionError, RuntimeError, ValueError) as exc:
         raise InputError(f"cannot reach a Ray cluster at {address!r}: {exc}") from None
+    _restore_sigterm(sigterm)
+
+
+def _restore_sigterm(handler) -> None:
+    """Put back the SIGTERM handler that was there before ``ray.init``.
+
+    Ray's core installs its own, which prints a C++ stack dump and exits without
+    the caller's cleanup; the CLI's handler (engine/cli.py) raises in the main
+    thread instead, so the pool's shutdown and the cache's last flush run.
+    """
+    import signal
+    import threading
+
+    if handler is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
 
 
 def _connect_timeout_s() -> float:

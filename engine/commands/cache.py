@@ -9,7 +9,8 @@ def register(sub) -> None:
     p = sub.add_parser("cache", help="show the size of a state cache, or prune it")
     p.add_argument("path", type=Path, help="cache store (e.g. OUT/cache.zarr)")
     p.add_argument("--prune-mb", type=float, default=None,
-                   help="delete the oldest entries until at most this many MB remain")
+                   help="delete segments left by interrupted runs, then the oldest "
+                        "entries, until at most this many MB remain")
     p.set_defaults(func=run)
 
 
@@ -17,7 +18,7 @@ def run(args) -> int:
     import json
     import math
 
-    from engine.cache import CACHE_FORMAT, disk_usage, prune
+    from engine.cache import CACHE_FORMAT, disk_usage, prune, unindexed_segments
     from models.errors import InputError
 
     meta = args.path / "zarr.json"
@@ -31,7 +32,12 @@ def run(args) -> int:
         if not (math.isfinite(args.prune_mb) and args.prune_mb >= 0):
             raise InputError(f"--prune-mb must be a finite number >= 0, got {args.prune_mb}")
         removed, used = prune(args.path, int(args.prune_mb * 1e6))
-        print(f"removed {removed} segments (the oldest); {used / 1e6:.1f} MB left")
+        print(f"removed {removed} segments (unindexed first, then the oldest); "
+              f"{used / 1e6:.1f} MB left")
     else:
-        print(f"{args.path}: {disk_usage(args.path) / 1e6:.1f} MB")
+        stray = unindexed_segments(args.path)
+        note = (f", of which {sum(disk_usage(s) for s in stray) / 1e6:.1f} MB in "
+                f"{len(stray)} unindexed segments left by interrupted runs (--prune-mb "
+                "removes those first)") if stray else ""
+        print(f"{args.path}: {disk_usage(args.path) / 1e6:.1f} MB{note}")
     return 0

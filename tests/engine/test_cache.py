@@ -70,3 +70,57 @@ def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
     check = hashlib.sha256(hf.z.tobytes() + repr((hf.z.dtype.str, hf.z.shape)).encode())
     assert again.__dict__["_content_hash"] == state_hash(fresh) == key.hexdigest()
     assert _digest(hf.z) == check.hexdigest()
+
+
+def _cands(v):
+    return Candidates(np.full((2, 3), v), np.zeros((2, 4)), np.full((2, 3), v), np.zeros((2, 4)))
+
+
+def test_two_caches_on_one_store_never_share_a_segment(tmp_path):
+    """Two jobs sharing a --cache open it at the same point; each takes its segment names
+    by creating their folders, so neither deletes the other's data (both used to write
+    seg-000001, the second overwrite removing the first's entries)."""
+    a, b = StateCache(tmp_path / "c.zarr"), StateCache(tmp_path / "c.zarr")
+    a.put_eval("a" * 64, _cands(1.0))
+    b.put_eval("b" * 64, _cands(2.0))
+    a.flush()
+    b.flush()
+    fresh = StateCache(tmp_path / "c.zarr")
+    assert np.array_equal(pack(fresh.get_eval("a" * 64)), pack(_cands(1.0)))
+    assert np.array_equal(pack(fresh.get_eval("b" * 64)), pack(_cands(2.0)))
+    assert fresh.stats.corrupt == 0
+
+
+def test_an_append_after_a_torn_index_line_is_kept(tmp_path):
+    """A run killed mid-append leaves a last line without its newline; the next append
+    starts a new line instead of being glued to it (and skipped with it)."""
+    a = StateCache(tmp_path / "c.zarr")
+    a.put_eval("a" * 64, _cands(1.0))
+    a.flush()
+    index = tmp_path / "c.zarr" / "index.jsonl"
+    index.write_text(index.read_text() + '{"k": "evals/' + "x" * 20)  # torn
+    b = StateCache(tmp_path / "c.zarr")
+    b.put_eval("b" * 64, _cands(2.0))
+    b.flush()
+    fresh = StateCache(tmp_path / "c.zarr")
+    assert fresh.get_eval("a" * 64) is not None and fresh.get_eval("b" * 64) is not None
+
+
+def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
+    """A segment no index line points to (a killed run's) is garbage: prune takes it
+    before any entry, and `wlplan cache` names it."""
+    from engine.cache import unindexed_segments
+    from engine.cli import main
+
+    a = StateCache(tmp_path / "c.zarr")
+    a.put_eval("a" * 64, _cands(1.0))
+    a.flush()
+    stray = tmp_path / "c.zarr" / "evals" / "seg-000009"
+    stray.mkdir()
+    (stray / "c").write_bytes(b"\0" * 200_000)
+    assert unindexed_segments(tmp_path / "c.zarr") == [stray]
+    assert main(["cache", str(tmp_path / "c.zarr")]) == 0
+    assert "1 unindexed segments left by interrupted runs" in capsys.readouterr().out
+    removed, _ = prune(tmp_path / "c.zarr", 100_000)
+    assert removed == 1 and not stray.exists()
+    assert StateCache(tmp_path / "c.zarr").get_eval("a" * 64) is not None

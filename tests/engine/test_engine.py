@@ -368,3 +368,30 @@ def test_a_search_that_runs_out_of_pile_stops_alone(tmp_path):
     r = wlplan("run", "job.toml", "--out", "out", "--workers", "0", "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "out" / "job.json").read_text())["reused_searches"] == 1
+
+
+def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
+    """SIGTERM (a scheduler stopping the job) ends the run like Ctrl-C: exit 143, one
+    line, no Ray processes left (the pool's shutdown ran), and a rerun finishes."""
+    import signal
+    import time
+
+    (tmp_path / "job.toml").write_text(
+        'model = "neural"\nhorizon = 8\n[[sweep]]\npiles = [0, 1]\n'
+        'strategies = ["greedy", "tree"]\ndepths = [4]\n')
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "run", "job.toml", "--out",
+                             "out", "--quiet", "--workers", "1"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "out" / "cache.zarr").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)  # the pool is up once the job's cache is made
+    time.sleep(1.0)
+    assert proc.poll() is None, proc.communicate()  # still running: the check means something
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines()[-1] == "wlplan run: terminated"
+    assert "SIGTERM received" not in err  # Ray's C++ handler did not take over
+    r = wlplan("run", "job.toml", "--out", "out", "--quiet", "--workers", "1", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
