@@ -31,6 +31,7 @@ from engine.search import Candidates, Settings
 log = logging.getLogger(__name__)
 
 CACHE_FORMAT = "wlplan-cache-1"
+_CORRUPT_LOGGED = 5  # corrupt entries named in the log; the rest are only counted
 _DECODED_BYTES = 64 << 20  # decoded evals segments kept for reads (see StateCache._rows)
 
 
@@ -355,7 +356,11 @@ class StateCache:
             ok, data, why = False, None, repr(exc)
         if not ok:
             self.stats.corrupt += 1
-            log.warning("cache entry %s/%s is corrupt (%s); recomputing it", group, key[:12], why)
+            # a damaged segment spoils hundreds of entries: name a few, count them all
+            if self.stats.corrupt <= _CORRUPT_LOGGED:
+                log.warning("cache entry %s/%s is corrupt (%s); recomputing it%s", group,
+                            key[:12], why, " (further ones are counted in job.json, "
+                            "cache.corrupt)" if self.stats.corrupt == _CORRUPT_LOGGED else "")
             self._index.pop(group + "/" + key, None)
             return None
         return data, attrs

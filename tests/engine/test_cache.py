@@ -124,3 +124,25 @@ def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
     removed, _ = prune(tmp_path / "c.zarr", 100_000)
     assert removed == 1 and not stray.exists()
     assert StateCache(tmp_path / "c.zarr").get_eval("a" * 64) is not None
+
+
+def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
+    """Hundreds of entries of one damaged segment would be hundreds of log lines: the
+    first few are named, every one is counted (and recomputed by the caller)."""
+    import logging
+
+    from engine.cache import _CORRUPT_LOGGED
+
+    a = StateCache(tmp_path / "c.zarr")
+    for i in range(_CORRUPT_LOGGED + 4):
+        a.put_eval(f"{i:064x}", _cands(float(i)))
+    a.flush()
+    for f in (tmp_path / "c.zarr" / "evals").glob("seg-*/c/**/*"):
+        if f.is_file():
+            f.write_bytes(b"garbage")
+    fresh = StateCache(tmp_path / "c.zarr")
+    with caplog.at_level(logging.WARNING, logger="engine.cache"):
+        assert all(fresh.get_eval(f"{i:064x}") is None for i in range(_CORRUPT_LOGGED + 4))
+    assert fresh.stats.corrupt == _CORRUPT_LOGGED + 4
+    lines = [r for r in caplog.records if "is corrupt" in r.getMessage()]
+    assert len(lines) == _CORRUPT_LOGGED and "counted in job.json" in lines[-1].getMessage()
