@@ -9,6 +9,7 @@ import os
 import secrets
 import shutil
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -177,6 +178,7 @@ def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -
     out = Path(out)
     check_search_outputs(out)
     out.mkdir(parents=True, exist_ok=True)
+    _remove_stale(out)
     # inside ``out``: the same file system, so the final moves are renames; and no
     # results.json in it, so a staging folder left by a killed run is never read as one
     stage = Path(tempfile.mkdtemp(dir=out, prefix=".staging-", suffix=".tmp"))
@@ -199,6 +201,22 @@ def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -
                  lambda: write_json(out / "results.json", rec))
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+STALE_S = 3600.0  # a staging or set-aside folder this old belongs to no running write
+
+
+def _remove_stale(out: Path) -> None:
+    """Staging and set-aside folders a killed write left in ``out`` (hidden, never read
+    as results). Only old ones: another process may be writing into ``out`` now, and
+    its folders live for seconds."""
+    now = time.time()
+    for p in [*out.glob(".staging-*.tmp"), *out.glob(".*.old-*")]:
+        try:
+            if p.is_dir() and now - p.stat().st_mtime > STALE_S:
+                shutil.rmtree(p, ignore_errors=True)
+        except OSError:
+            continue
 
 
 def _move_in(new: Path, old: Path, out: Path, names, last) -> None:

@@ -98,6 +98,8 @@ def run(args) -> int:
                  closed_loop=args.closed_loop, plan=result, executed=executed,
                  counters=ev.counters.as_dict(), wall_s=wall)
     rec["world_model"] = model.identity
+    # serial and batched differ in the last float32 bits (a batch's rounding): say which
+    rec["evaluator"] = args.evaluator
     write_search_outputs(args.out, rec, hf, result, executed, scenario)
     if args.json:
         print(json.dumps(rec, allow_nan=False))

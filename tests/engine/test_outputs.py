@@ -72,6 +72,25 @@ def test_search_outputs_keep_the_layout_and_the_umask_mode(tmp_path, fake_plots)
     assert (tmp_path / "results.json").stat().st_mode & 0o777 == 0o666 & ~_umask()
 
 
+def test_stale_staging_folders_of_a_killed_write_are_removed(tmp_path, fake_plots):
+    """A write killed mid-way leaves hidden staging/set-aside folders; the next write
+    removes those older than STALE_S, and leaves fresh ones (another process's)."""
+    import os
+    import time
+
+    from engine.results import STALE_S
+
+    old, fresh = tmp_path / ".staging-dead.tmp", tmp_path / ".staging-live.tmp"
+    aside = tmp_path / ".piles.zarr.old-dead"
+    for p in (old, fresh, aside):
+        (p / "new").mkdir(parents=True)
+    t = time.time() - STALE_S - 60
+    os.utime(old, (t, t))
+    os.utime(aside, (t, t))
+    write_search_outputs(tmp_path, *_search(1.0))
+    assert not old.exists() and not aside.exists() and fresh.exists()
+
+
 @pytest.mark.parametrize("fail", ["plot_pile", "plot_subtasks", "plot_dig_sequence",
                                   "results.json"])
 def test_a_failed_search_write_leaves_the_previous_outputs(tmp_path, fake_plots, fail):

@@ -24,6 +24,7 @@ def test_plan_writes_results_heightfields_and_plots(tmp_path, closed):
     rec = json.loads(r.stdout)
     assert rec == json.loads((out / "results.json").read_text())
     assert len(rec["cycles"]) == 2 and rec["closed_loop"] is closed
+    assert rec["evaluator"] == "batched"  # the default; serial differs in the last bits
     c = rec["cycles"][0]
     assert set(c["predicted"]) == {"load", "vturn1", "vturn2", "dump"}
     # With the simulator as the world model, prediction and execution agree.
