@@ -38,6 +38,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from benchmarks.bench_vturn import random_queries  # noqa: E402  (the benchmark's poses)
 from models import vturn as V  # noqa: E402
 from models.scenario import RECEIVER_POSE  # noqa: E402
 from models.vturn_table import DEFAULT_GRID, TableGrid  # noqa: E402
@@ -183,15 +184,6 @@ def _query(job) -> dict:
             got += time_work(start, end, mags, abp, mass if v else 0.0, v == 0)
         out[rule] = (np.abs(np.subtract(got, ref)) / np.abs(ref)).tolist()
     return out
-
-
-def random_queries(grid: TableGrid, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """n poses [n, 3] and loads [n] kg uniform inside the grid (as benchmarks/bench_vturn.py)."""
-    rng = np.random.default_rng(seed)
-    lo = np.array([grid.x[0], grid.y[0], grid.theta[0], grid.mass[0]])
-    hi = np.array([grid.x[-1], grid.y[-1], grid.theta[-1], grid.mass[-1]])
-    q = lo + rng.random((n, 4)) * (hi - lo)
-    return q[:, :3], q[:, 3]
 
 
 def _summary(err: np.ndarray, x: np.ndarray) -> dict:
