@@ -29,7 +29,8 @@ os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
-def _serial(model, table, horizon: int, depth: int) -> tuple[float, int]:
+def _serial(model, table, horizon: int, depth: int) -> tuple[float, int, list[tuple]]:
+    """Seconds, requested predictions and the plan of (a) run by the serial evaluator."""
     from engine.evaluators import SerialEvaluator, run
     from engine.search import plan
     from models.pile import reference_pile
@@ -183,6 +184,7 @@ def main(argv=None) -> int:
     else:
         t_serial, n_serial, serial_plan = _serial(model, table, horizon, depth)
     wrong = []  # correctness: the engine must make the serial search's decisions
+    plans_a = {}
     per_pred = t_serial / max(n_serial, 1)
     print(f"(a) pile 0, tree d={depth}, N={horizon}")
     print(f"    serial evaluator: {t_serial:8.2f} s  {n_serial} predictions "
@@ -198,6 +200,7 @@ def main(argv=None) -> int:
                   f"{r['hit_rate']:.0%})  speed-up x{t_serial / r['wall']:.1f} end to end, "
                   f"x{t_serial / r['graph']:.1f} job graph")
             (plan_a,) = r["plans"].values()
+            plans_a[workers] = plan_a
             if serial_plan is not None and not _same_plan(plan_a, serial_plan):
                 wrong.append(f"(a) {workers} worker(s): plan differs from the serial one")
             if serial_plan is not None and r["requested"] != n_serial:
@@ -222,11 +225,18 @@ def main(argv=None) -> int:
         if plans_b[1].keys() != plans_b[2].keys() or not all(
                 _same_plan(plans_b[1][k], plans_b[2][k]) for k in plans_b[1]):
             wrong.append("(b): 1 and 2 workers planned differently")
+    if serial_plan is None:
+        # no serial plan to hold (a) against; the two engine runs still must agree
+        if not _same_plan(plans_a[1], plans_a[2]):
+            wrong.append("(a): 1 and 2 workers planned differently")
+        what = ("check: (a) not checked against the serial search (--serial-from gives no serial "
+                "plan), 1 vs 2 workers agree in (a) and (b)")
+    else:
+        what = "check: every engine plan equals the serial plan (a) and 1 vs 2 workers (b)"
     if wrong:
         print("FAILED: " + "; ".join(wrong))
         return 1
-    print("check: every engine plan equals the serial plan (a) and 1 vs 2 workers (b), "
-          "poses within 1e-6, actions within 1e-5")
+    print(f"{what}, poses within 1e-6, actions within 1e-5")
     return 0
 
 

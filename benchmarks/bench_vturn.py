@@ -7,6 +7,10 @@ Measures, in one run on this machine:
 4. table vs direct model on random off-grid poses inside the table's region
    (median and max relative error of t1, w1, t2, w2, and the share of poses
    with any of the four over 3 %, also for x >= 0 m, away from the receiver).
+Then checks (exit 1 if one fails): the look-up at grid nodes against the direct
+model recomputed there (all nodes of --quick's tiny grid, 24 of the full one),
+at every node against the table's stored node optima, and (full run only) the
+off-node medians against the issue's 1 %.
 
     python benchmarks/bench_vturn.py              # full: ~1-3 min on 2 cores
     python benchmarks/bench_vturn.py --quick      # tiny grid, a few poses: seconds
@@ -136,6 +140,22 @@ def main(argv=None) -> int:
     g = table.grid
     nodes = g.poses()
     node_mass = np.resize(np.asarray(g.mass), len(nodes))
+    # (1) against the direct model itself, recomputed here: every pose node at every mass
+    # node of the tiny grid (16 calls); a seeded sample of the full grid's 2,842 nodes
+    if args.quick:
+        pick = np.repeat(np.arange(len(nodes)), len(g.mass))
+        pick_mass = np.tile(np.asarray(g.mass), len(nodes))
+    else:
+        rng = np.random.default_rng(args.seed)
+        pick = rng.choice(len(nodes), size=24, replace=False)
+        pick_mass = np.asarray(g.mass)[rng.integers(len(g.mass), size=len(pick))]
+    want_direct = np.array([_direct((nodes[i], m)) for i, m in zip(pick, pick_mass,
+                                                                 strict=True)])
+    got_direct = np.column_stack(table.lookup(nodes[pick], pick_mass))
+    direct_err = float(np.max(np.abs(got_direct - want_direct) / np.abs(want_direct)))
+    ok_direct = direct_err <= 1.5e-3  # NaN fails too
+    # (2) at every node against the node optima the table stores (the direct model's, as
+    # built): catches a look-up that takes another branch at a node (docs/vturn.md)
     got = np.column_stack(table.lookup(nodes, node_mass))
     im = np.searchsorted(np.asarray(g.mass), node_mass)
     ijk = np.unravel_index(np.arange(len(nodes)), g.shape[:3])
@@ -144,10 +164,12 @@ def main(argv=None) -> int:
     node_err = float(np.max(np.abs(got - want) / np.abs(want)))
     ok_nodes = node_err <= 1.5e-3
     ok_median = args.quick or bool((np.median(rel, axis=0) <= 1.0).all())
-    print(f"check: look-up at all {len(nodes)} nodes equals the direct model's node values "
-          f"(max rel. {node_err:.1e}, must be <= 1.5e-3): {ok_nodes}; medians <= 1 %: "
+    print(f"check: look-up at {len(pick)} (node, mass node) pairs equals the direct model "
+          f"vturn_cost (max rel. {direct_err:.1e}, must be <= 1.5e-3): {ok_direct}; "
+          f"at all {len(nodes)} nodes equals the table's stored node optima (max rel. "
+          f"{node_err:.1e}, must be <= 1.5e-3): {ok_nodes}; off-node medians <= 1 %: "
           f"{'not checked (--quick grid)' if args.quick else ok_median}")
-    return 0 if ok_nodes and ok_median else 1
+    return 0 if ok_direct and ok_nodes and ok_median else 1
 
 
 if __name__ == "__main__":

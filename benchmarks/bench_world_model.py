@@ -6,7 +6,8 @@ Candidates are distinct (pile, pose) pairs — listup poses of four reference
 piles, each jittered so no two share a window — so the per-pose work (cutout,
 encoder, descent) is all counted. The paper's figures: ~45 ms per candidate for
 ψ + optimal action, 2.5 ms per Φ expansion; the issue's goal is ≤ 0.5 ms per
-candidate batched.
+candidate batched. What is timed is also checked (exit 1 if not): batched equals
+one at a time, and ψ's loaded mass is close to the simulator's.
 """
 
 from __future__ import annotations
@@ -97,7 +98,38 @@ def main(argv=None) -> int:
                  for k, h, p, a_ in zip(kids, hs, poses, a, strict=True))
     print(f"check: batched == one at a time (actions, costs to 1e-5): {ok_plan}; "
           f"phi batched == one at a time (heights to 1e-5 m): {ok_phi}")
-    return 0 if ok_plan and ok_phi else 1
+    err = _psi_mass_error(model)
+    ok_psi = err <= PSI_MASS_BOUND  # NaN fails too
+    print(f"check: psi's M against the simulator's on {FIDELITY_LOADINGS} held-out loadings "
+          f"(mean |error| / mean M {err:.3f}, must be <= {PSI_MASS_BOUND}): {ok_psi}")
+    return 0 if ok_plan and ok_phi and ok_psi else 1
+
+
+# The check above holds for any weights, wrong ones too; this one asks whether ψ knows
+# the loads it is timed on. Measured on these 8 loadings: shipped weights 1.4 % (1.6 % on
+# the card's test set); ψ with freshly initialised weights 13 %; the loadings' own mean
+# mass as a constant guess 10.5 % (random actions mostly fill the bucket, so M varies
+# little and the bound must sit well under that).
+PSI_MASS_BOUND = 0.05
+FIDELITY_LOADINGS = 8
+
+
+def _psi_mass_error(model) -> float:
+    """ψ's mass error on loadings simulated here, as tests/models/test_neural.py's accuracy
+    floor computes it: mean |M_ψ - M_sim| / mean M_sim. The loadings are the data set's
+    own (models.dataset.random_loadings: chained, jittered listup poses, uniform random
+    actions) on piles 2,000,000 and 2,000,001, which no training run uses."""
+    from models.dataset import random_loadings
+    from models.training import relative_error
+
+    per_pile = FIDELITY_LOADINGS // 2
+    rows = [x for k in range(2) for x in random_loadings(2_000_000 + k, rng_seed=7, n=per_pile)]
+    piles = [hf for hf, _, _, _ in rows]
+    poses = np.array([pose for _, pose, _, _ in rows])
+    actions = np.array([a for _, _, a, _ in rows])
+    executed = np.array([r.mass for _, _, _, r in rows])
+    predicted = model.predict_loads(piles, poses, actions).mass
+    return float(relative_error(predicted, executed))
 
 
 if __name__ == "__main__":

@@ -12,10 +12,14 @@ A job file (see ``examples/*.toml``)::
     save_piles = true             # per-cycle heightfields (Zarr) beside each result
 
     [[sweep]]                     # one or more; keys here override the defaults above
-    piles = [0, 1, {path = "my_pile.npy"}]
+    piles = [0, 1, {path = "my_pile.npy"},
+             {path = "out/plan/piles.zarr", array = "executed", index = 5}]
     strategies = ["nominal", "max-loading", "greedy", "tree"]
     depths = [1, 2, 4]            # tree depths (other strategies look one step ahead)
 
+A pile is a reference seed, a ``.npy`` or Zarr heightfield, or one pile of an
+[n, ny, nx] Zarr array (``index``): in a plan's ``piles.zarr``, 0 is the initial
+pile and K the pile after K loadings, so a site can replan from where it is.
 Everything is validated before any work starts; a bad file is an InputError
 naming the key.
 """
@@ -152,7 +156,7 @@ def _pile(p, base: Path, where: str) -> PileSource:
             raise InputError(f"{where}: pile seeds must be >= 0, got {p}")
         return PileSource(seed=p)
     if isinstance(p, dict):
-        _unknown(p, {"path", "array"}, f"{where} pile")
+        _unknown(p, {"path", "array", "index"}, f"{where} pile")
         if not isinstance(p.get("path"), str):
             raise InputError(f"{where}: a pile table needs path = \"...\"")
         path = Path(p["path"])
@@ -162,7 +166,11 @@ def _pile(p, base: Path, where: str) -> PileSource:
         if p.get("array") is not None and not isinstance(p["array"], str):
             raise InputError(f"{where}: a pile's array must be a name (string), "
                              f"got {p['array']!r}")
-        return PileSource(seed=None, path=str(path), array=p.get("array"))
+        index = p.get("index")
+        if index is not None and (isinstance(index, bool) or not isinstance(index, int)):
+            raise InputError(f"{where}: a pile's index must be a whole number (the pile K of "
+                             f"a [n, ny, nx] array), got {index!r}")
+        return PileSource(seed=None, path=str(path), array=p.get("array"), index=index)
     raise InputError(f"{where}: piles entries are seeds (int) or {{path = ...}}, got {p!r}")
 
 

@@ -9,7 +9,9 @@ weight sweep and the study's wall-clock.
 from __future__ import annotations
 
 import json
+import logging
 import math
+import re
 from collections import defaultdict
 from pathlib import Path
 
@@ -17,18 +19,102 @@ import numpy as np
 
 from engine.tables import table2_rows
 
+log = logging.getLogger(__name__)
+
 PAPER_MS_PER_PREDICTION = 73.5  # paper Table 1, i7-8700K + RTX 2070 SUPER
 BASELINES = ("nominal", "max-loading", "greedy")
 CONVERGENCE = 0.002  # a depth "has converged" within 0.2 % of the best mean objective
 
 
-# what every record the report reads must hold (SPEC §5); checked before anything is drawn
-_RECORD_KEYS = ("scenario", "strategy", "depth", "closed_loop", "cycles", "totals",
-                "predictions")
+_MISSING = object()
+_NUM = (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
+        "a finite number")
+_INT0 = (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0, "an integer ≥ 0")
+_INT1 = (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "an integer ≥ 1")
+_CORES = (lambda v: v is None or _INT1[0](v), "an integer ≥ 1 or null")
+_MEM = (lambda v: v is None or _NUM[0](v), "a finite number or null")
+_BOOL = (lambda v: isinstance(v, bool), "true or false")
+_STR = (lambda v: isinstance(v, str), "a string")
+_DICT = (lambda v: isinstance(v, dict), "an object")
+_LIST = (lambda v: isinstance(v, list), "a list")
+_DICTS = (lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
+          "a list of objects")
+_PILE = (lambda v: isinstance(v, (str, int)) and not isinstance(v, bool), "a string or integer")
+_WEIGHTS = (lambda v: isinstance(v, list) and len(v) == 3 and all(_NUM[0](x) for x in v),
+            "a list of 3 finite numbers")
+_MTW = ("M_kg", "T_s", "W_J")
+_SUBTASKS = ("load", "vturn1", "vturn2")
+
+
+def _get(p, d: dict, key: str, check, *, at: str = "", optional: bool = False):
+    """``d[key]`` if it passes ``check`` (predicate, what it must be); InputError naming the
+    file and the key path otherwise. None for an absent optional key."""
+    from models.errors import InputError
+
+    v = d.get(key, _MISSING)
+    if v is _MISSING and optional:
+        return None
+    if v is _MISSING or not check[0](v):
+        got = "nothing (missing)" if v is _MISSING else repr(v)[:60]
+        raise InputError(f"{p}: {at}{key} must be {check[1]}, got {got}")
+    return v
+
+
+def _check_parts(p, d: dict, at: str, parts, optional=()) -> None:
+    for s in parts:
+        part = _get(p, d, s, _DICT, at=at, optional=s in optional)
+        for q in _MTW if part is not None else ():
+            _get(p, part, q, _NUM, at=f"{at}{s}.")
+
+
+def _check_record(p, rec) -> None:
+    """The structure every record the report reads must hold (SPEC §5)."""
+    from engine.search import STRATEGIES
+    from models.errors import InputError
+    from models.scenario import Region
+
+    if not isinstance(rec, dict):
+        raise InputError(f"{p} is not a wlplan result (not a JSON object)")
+    sc = _get(p, rec, "scenario", _DICT)
+    _get(p, sc, "weights", _WEIGHTS, at="scenario.")
+    for key, fields in (("receiver", ("x_m", "y_m", "theta_deg")),
+                        ("region", ("x_min", "x_max", "y_min", "y_max"))):
+        d = _get(p, sc, key, _DICT, at="scenario.", optional=True)
+        for f in fields if d is not None else ():
+            _get(p, d, f, _NUM, at=f"scenario.{key}.")
+    if isinstance(sc.get("region"), dict):
+        try:
+            Region(*(sc["region"][k] for k in ("x_min", "x_max", "y_min", "y_max")))
+        except InputError as exc:
+            raise InputError(f"{p}: scenario.region: {exc}") from None
+    _get(p, rec, "pile", _PILE)
+    _get(p, rec, "strategy", (lambda v: v in STRATEGIES, f"one of {', '.join(STRATEGIES)}"))
+    _get(p, rec, "depth", _INT1)
+    _get(p, rec, "closed_loop", _BOOL)
+    cycles = _get(p, rec, "cycles", (lambda v: _DICTS[0](v) and len(v) > 0,
+                                     "a non-empty list of objects"))
+    for i, c in enumerate(cycles):
+        at = f"cycles[{i}]."
+        pose = _get(p, c, "dig_pose", _DICT, at=at)
+        for f in ("x_m", "y_m", "theta_deg"):
+            _get(p, pose, f, _NUM, at=f"{at}dig_pose.")
+        _get(p, c, "predictions_requested", _INT0, at=at, optional=True)
+        for kind in ("predicted", "executed"):
+            _check_parts(p, _get(p, c, kind, _DICT, at=at), f"{at}{kind}.",
+                         (*_SUBTASKS, "dump"), optional=("dump",))
+    totals = _get(p, rec, "totals", _DICT)
+    objective = _get(p, rec, "objective", _DICT)
+    predictions = _get(p, rec, "predictions", _DICT)
+    for kind in ("predicted", "executed"):
+        _check_parts(p, _get(p, totals, kind, _DICT, at="totals."), f"totals.{kind}.",
+                     (*_SUBTASKS, "total"))
+        _get(p, objective, kind, _NUM, at="objective.")
+    for kind in ("requested", "computed"):
+        _get(p, predictions, kind, _INT0, at="predictions.")
 
 
 def load_records(folder: Path) -> list[dict]:
-    """Every results.json under ``folder``; InputError naming the first unreadable one."""
+    """Every results.json under ``folder``, checked; InputError naming the first bad one."""
     from models.errors import InputError
 
     recs = []
@@ -38,51 +124,81 @@ def load_records(folder: Path) -> list[dict]:
         except (OSError, ValueError) as exc:
             raise InputError(f"{p} is not readable JSON ({exc}); rerun its search or move "
                              "it aside") from None
-        missing = [k for k in _RECORD_KEYS if not isinstance(rec, dict) or k not in rec]
-        if missing:
-            raise InputError(f"{p} is not a wlplan result (missing {', '.join(missing)})")
+        _check_record(p, rec)
         rec["_dir"] = str(p.parent)
         recs.append(rec)
     return recs
+
+
+def _search_identity(rec: dict):
+    if rec.get("search_key"):
+        return rec["search_key"]
+    sc = rec["scenario"]
+    return (str(rec["pile"]), rec["strategy"], rec["depth"], len(rec["cycles"]),
+            rec["closed_loop"], tuple(sc["weights"]), str(rec.get("world_model")),
+            json.dumps(sc.get("receiver"), sort_keys=True),
+            json.dumps(sc.get("region"), sort_keys=True))
+
+
+def dedupe(recs: list[dict]) -> tuple[list[dict], int]:
+    """The records with each search once (a job folder copied under the results folder
+    would otherwise weigh its searches twice), and how many copies were dropped."""
+    seen, kept = set(), []
+    for r in recs:
+        if (k := _search_identity(r)) not in seen:
+            seen.add(k)
+            kept.append(r)
+    if len(kept) < len(recs):
+        log.warning("%d duplicate result record(s) dropped (same search found twice)",
+                    len(recs) - len(kept))
+    return kept, len(recs) - len(kept)
+
+
+def _pile_order(pile):
+    return isinstance(pile, str), pile  # piles may be seeds (int) or labels (str)
 
 
 def _is_default(rec) -> bool:
     return list(rec["scenario"]["weights"]) == [2.0, 1.0, 1.0]
 
 
+def _row(label: str, values) -> str:
+    return f"| {label} | " + " | ".join(
+        f"{v:.1f}" if i == 0 else f"{v:.0f}" if i in (1, 3, 5) else f"{v:.2f}"
+        for i, v in enumerate(values))
+
 
 def table2(recs: list[dict], horizon: int) -> tuple[str, dict]:
-    """Markdown Table 2 (mean over piles, then per pile) and the numbers behind it."""
+    """Markdown Table 2 (mean over piles, then per pile, predicted and executed) and the
+    mean numbers behind it: {(strategy, depth, kind): 9 values as table2_rows gives}."""
     groups = defaultdict(list)
     for r in recs:
         if len(r["cycles"]) == horizon and _is_default(r) and not r["closed_loop"]:
             if r["strategy"] in BASELINES or (r["strategy"] == "tree" and r["depth"] == 4):
                 groups[(r["strategy"], r["depth"])].append(r)
+    if not any(s in BASELINES for s, _ in groups):
+        return (f"No open-loop baseline record ({', '.join(BASELINES)}) with w = [2, 1, 1] "
+                f"at N = {horizon}, so Table 2 is not drawn.\n", {})
     order = sorted(groups, key=lambda k: (("nominal", "max-loading", "greedy", "tree")
                                           .index(k[0]), k[1]))
-    head = ("| strategy | | load M [t] | load T [s] | load W [MJ] | V-turn T [s] | "
-            "V-turn W [MJ] | total T [s] | total W [MJ] | Σ wᵀP |\n" + "|---" * 10 + "|\n")
-    lines, numbers = [head], {}
+    cols = ("load M [t] | load T [s] | load W [MJ] | V-turn T [s] | V-turn W [MJ] | "
+            "total T [s] | total W [MJ] | Σ wᵀP |")
+    lines, numbers = [f"| strategy | | {cols} piles |\n" + "|---" * 11 + "|\n"], {}
+    per_pile = [f"\n| pile | strategy | | {cols}\n" + "|---" * 11 + "|\n"]
     for key in order:
-        rows = np.array([[x for x in row[2:]] for r in groups[key] for row in table2_rows(r)])
+        rs = sorted(groups[key], key=lambda r: _pile_order(r["pile"]))
+        rows = np.array([row[2:] for r in rs for row in table2_rows(r)])
         for j, kind in enumerate(("predicted", "executed")):
-            mean = rows[j::2].mean(axis=0)
-            numbers[(key[0], key[1], kind)] = mean
-            lines.append(f"| {key[0]} d={key[1]} | {kind} | " + " | ".join(
-                f"{v:.1f}" if i in (0,) else f"{v:.0f}" if i in (1, 3, 5) else f"{v:.2f}"
-                for i, v in enumerate(mean)) + " |\n")
-    n = len(next(iter(groups.values()))) if groups else 0
-    text = (f"Mean over {n} pile(s), N = {horizon}, w = [2, 1, 1].\n\n" + "".join(lines))
-    per_pile = ["\n| pile | strategy | executed load M [t] | total T [s] | total W [MJ] | "
-                "Σ wᵀP executed | Σ wᵀP predicted |\n" + "|---" * 7 + "|\n"]
-    for key in order:
-        for r in sorted(groups[key], key=lambda r: r["pile"]):
-            t = r["totals"]["executed"]
-            per_pile.append(f"| {r['pile']} | {key[0]} d={key[1]} | {t['load']['M_kg'] / 1e3:.1f}"
-                            f" | {t['total']['T_s']:.0f} | {t['total']['W_J'] / 1e6:.2f} | "
-                            f"{r['objective']['executed']:.2f} | "
-                            f"{r['objective']['predicted']:.2f} |\n")
-    return text + "".join(per_pile), numbers
+            numbers[(key[0], key[1], kind)] = mean = rows[j::2].mean(axis=0)
+            lines.append(_row(f"{key[0]} d={key[1]} | {kind}", mean) + f" | {len(rs)} |\n")
+        per_pile += [_row(f"{r['pile']} | {row[0]} | {row[1]}", row[2:]) + " |\n"
+                     for r in rs for row in table2_rows(r)]
+    sets = {tuple(sorted(str(r["pile"]) for r in g)) for g in groups.values()}
+    n = len(next(iter(sets)))
+    over = (f"Mean over {n} pile{'s' if n != 1 else ''}" if len(sets) == 1 else
+            "Rows are means over different piles (see the piles column; the per-pile "
+            "table below names them)")
+    return f"{over}, N = {horizon}, w = [2, 1, 1].\n\n" + "".join(lines + per_pile), numbers
 
 
 def depth_sweep(recs: list[dict]) -> dict[int, dict]:
@@ -118,8 +234,8 @@ def _plt():
 
 
 def _fig_depth(sweeps: dict, path: Path) -> None:
-    """Left: Σ wᵀP against d, as % change from d = 1 (horizons differ 3× in scale, so raw
-    sums would flatten every curve); right: predictions per search."""
+    """Left: Σ wᵀP against d, as % change from each curve's smallest d (horizons differ 3×
+    in scale, so raw sums would flatten every curve); right: predictions per search."""
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
     for n, sw in sorted(sweeps.items()):
@@ -133,7 +249,7 @@ def _fig_depth(sweeps: dict, path: Path) -> None:
             b.semilogy(*zip(*comp, strict=True), "x--", label=f"N={n} computed")
     a.axhline(0, color="0.6", lw=0.8)
     a.set_xlabel("search depth d")
-    a.set_ylabel(f"Σ wᵀP vs d = {min(min(sw) for sw in sweeps.values())} [%] (lower is better)")
+    a.set_ylabel("Σ wᵀP vs each curve's smallest d [%] (lower is better)")
     b.set_xlabel("search depth d")
     b.set_ylabel("predictions per search (mean over piles)")
     a.legend(fontsize=7)
@@ -163,9 +279,10 @@ def _fig_per_cycle(recs: list[dict], path: Path, horizon: int) -> None:
     plt.close(fig)
 
 
-def _pile_after(rec: dict, k: int, recs: list[dict] = ()):
-    """The executed pile after k loadings, from the stored heightfields. For k = 0 any
-    record of the same pile will do (they share the initial state)."""
+def _pile_after(rec: dict, k: int, recs: list[dict] = (), kind: str = "executed"):
+    """(the ``kind`` pile after min(k, N) loadings, that count) from the stored heightfields,
+    or None without them. For k = 0 any record of the same pile will do (they share the
+    initial state)."""
     import zarr
 
     from models.heightfield import Heightfield
@@ -177,38 +294,70 @@ def _pile_after(rec: dict, k: int, recs: list[dict] = ()):
         p = Path(same[0]["_dir"]) / "piles.zarr" if same else p
     if not p.exists():
         return None
-    arr = zarr.open_group(str(p), mode="r")["executed"]
-    return Heightfield(np.asarray(arr[min(k, arr.shape[0] - 1)]), tuple(arr.attrs["origin"]),
-                       arr.attrs["cell_m"])
+    arr = zarr.open_group(str(p), mode="r")[kind]
+    k = min(k, arr.shape[0] - 1)
+    return Heightfield(np.asarray(arr[k]), tuple(arr.attrs["origin"]), arr.attrs["cell_m"]), k
+
+
+def _overlay(rec: dict):
+    """(dig region, receiver pose (x m, y m, θ rad)) the record ran with; the reference
+    scenario's where an older record lacks them."""
+    from models.scenario import DIG_REGION, RECEIVER_POSE, Region
+
+    sc = rec["scenario"]
+    g = sc.get("region")
+    region = Region(g["x_min"], g["x_max"], g["y_min"], g["y_max"]) if g else DIG_REGION
+    c = sc.get("receiver")
+    return region, ((c["x_m"], c["y_m"], math.radians(c["theta_deg"])) if c else RECEIVER_POSE)
 
 
 def write_report(folder: Path, out: Path) -> Path:
-    """Write ``out/report.md`` and its figures from the records under ``folder``."""
-    from engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
-    from models.scenario import DIG_REGION, RECEIVER_POSE
+    """Write ``out/report.md`` and its figures from the records under ``folder``.
 
-    recs = load_records(folder)
+    Everything is checked before anything is written; figures/*.png this run did not
+    write (left by an earlier report) are removed once it has succeeded."""
+    from models.errors import InputError
+
+    recs, dropped = dedupe(load_records(folder))
     if not recs:
-        from models.errors import InputError
-
         raise InputError(f"no results.json under {folder}")
-    _job_summaries(folder)  # checked here, before any figure is written
+    jobs = _job_summaries(folder)
     out = Path(out)
+    try:
+        md = _build(folder, out, recs, dropped, jobs)
+    except InputError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        # the checks above should catch every malformed record; name the folder if one slipped
+        raise InputError(f"{folder}: a record does not have the form the report reads "
+                         f"({type(exc).__name__}: {exc})") from None
+    path = out / "report.md"
+    path.write_text("".join(md))
+    # every figure a run writes is linked from its report: the links name what it wrote
+    written = set(re.findall(r"\(figures/([^)/]+\.png)\)", "".join(md)))
+    for png in (out / "figures").glob("*.png"):
+        if png.name not in written:
+            png.unlink()
+    return path
+
+
+def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
     horizons = sorted({len(r["cycles"]) for r in recs}, reverse=True)
     n_main = 15 if 15 in horizons else horizons[0]
+    dup = (f" {dropped} duplicate record(s) of the same search (found more than once under "
+           "the folder) were dropped." if dropped else "")
     md = ["# Study report\n\n",
           f"Built by `wlplan report` from {len(recs)} result records under `{folder}`; "
           "nothing is recomputed. Executed = replayed in the reference simulator; "
-          "predicted = what the world model expected.\n\n"]
+          f"predicted = what the world model expected.{dup}\n\n"]
     if (out / "discussion.md").exists():  # written by people, kept across regenerations
         md.append("What agrees with the paper and what does not, and why: "
                   "[discussion.md](discussion.md).\n\n")
     text, _ = table2(recs, n_main)
     md += ["## Table 2: baselines\n\n", text, "\n"]
-    md += _figs_for_pile(recs, n_main, fig, plot_pile, plot_subtasks, plot_dig_sequence,
-                         DIG_REGION, RECEIVER_POSE)
+    md += _figs_for_pile(recs, n_main, fig)
     sweeps = depth_sweep(recs)
     if sweeps:
         _fig_depth(sweeps, fig / "depth_sweep.png")
@@ -232,41 +381,54 @@ def write_report(folder: Path, out: Path) -> Path:
                "![per cycle](figures/predictions_per_cycle.png)\n\n"]
     md += _loops_and_predictions(recs)
     md += _weights(recs)
-    md += _wall_clock(folder, recs)
-    path = out / "report.md"
-    path.write_text("".join(md))
-    return path
+    md += _wall_clock(folder, recs, jobs)
+    return md
 
 
-def _figs_for_pile(recs, horizon, fig, plot_pile, plot_subtasks, plot_dig_sequence, region,
-                   receiver) -> list[str]:
-    md = []
-    first = sorted({r["pile"] for r in recs})[0]
+def _figs_for_pile(recs, horizon, fig) -> list[str]:
+    from engine.plots import plot_dig_sequence, plot_pile_pair, plot_subtasks
+
+    first = sorted({r["pile"] for r in recs}, key=_pile_order)[0]
     picks = [r for r in recs if r["pile"] == first and len(r["cycles"]) == horizon
              and _is_default(r) and not r["closed_loop"]]
     base = [r for r in picks if r["strategy"] in BASELINES]
-    if base:
-        md.append(f"## Pile {first} after 5 loadings (Fig. 3) and per-cycle split (Fig. 4)\n\n")
-        for r in sorted(base, key=lambda r: BASELINES.index(r["strategy"])):
-            hf = _pile_after(r, 5)
-            name = r["strategy"]
-            if hf is not None:
-                plot_pile(hf, fig / f"after5_{name}.png", region=region, receiver=receiver,
-                          title=f"{first}: after 5 loadings, {name} (executed)")
-                md.append(f"![{name} after 5](figures/after5_{name}.png)\n")
-            plot_subtasks(r, fig / f"cycles_{name}.png")
-            md.append(f"![{name} cycles](figures/cycles_{name}.png)\n\n")
+    md = [f"## Pile {first}: piles after loading (Fig. 3) and per-cycle split (Fig. 4)\n\n"]
+    if not base:
+        md.append(f"No open-loop baseline search of pile {first} with w = [2, 1, 1] at "
+                  f"N = {horizon}, so Figs. 3 and 4 are not drawn.\n\n")
+    for r in sorted(base, key=lambda r: BASELINES.index(r["strategy"])):
+        name = r["strategy"]
+        pred, ex = _pile_after(r, 5, kind="predicted"), _pile_after(r, 5)
+        if ex is None:
+            md.append(f"No piles.zarr beside the {name} search of pile {first}, so its Fig. 3 "
+                      "is not drawn: run the job with plots = true or save_piles = true to "
+                      "get it.\n\n")
+        else:
+            k = ex[1]
+            short = f" (the search has {k} loadings)" if k < 5 else ""
+            region, receiver = _overlay(r)
+            plot_pile_pair(pred[0], ex[0], fig / f"after5_{name}.png", region=region,
+                           receiver=receiver,
+                           title=f"{first}: after {k} loadings, {name}{short}",
+                           titles=("predicted (world model)", "executed (simulator)"))
+            md.append(f"Pile after {k} loadings, {name}: predicted (left) and executed "
+                      f"(right){short}.\n\n![{name} after {k}](figures/after5_{name}.png)\n")
+        plot_subtasks(r, fig / f"cycles_{name}.png")
+        md.append(f"![{name} cycles](figures/cycles_{name}.png)\n\n")
     for d in (1, 4):
         tree = [r for r in picks if r["strategy"] in ("tree", "greedy") and r["depth"] == d
                 and (r["strategy"] == "tree" or d == 1)]
         tree.sort(key=lambda r: r["strategy"] != "tree")
-        if tree:
-            hf = _pile_after(tree[0], 0, recs)
-            if hf is not None:
-                plot_dig_sequence(hf, tree[0], fig / f"dig_sequence_d{d}.png", region=region,
-                                  receiver=receiver)
-                md.append(f"### Dig sequence, d = {d} (Fig. 9)\n\n"
-                          f"![d={d}](figures/dig_sequence_d{d}.png)\n\n")
+        md.append(f"### Dig sequence, d = {d} (Fig. 9)\n\n")
+        hf = _pile_after(tree[0], 0, recs) if tree else None
+        if hf is None:
+            md.append(f"No d = {d} search of pile {first} at N = {horizon} with a stored pile "
+                      "(piles.zarr), so this figure is not drawn.\n\n")
+            continue
+        region, receiver = _overlay(tree[0])
+        plot_dig_sequence(hf[0], tree[0], fig / f"dig_sequence_d{d}.png", region=region,
+                          receiver=receiver)
+        md.append(f"![d={d}](figures/dig_sequence_d{d}.png)\n\n")
     return md
 
 
@@ -317,8 +479,21 @@ def _weights(recs) -> list[str]:
     return md + ["\n"]
 
 
+def _check_run(p, run: dict, at: str = "") -> None:
+    _get(p, run, "wall_clock_s", _NUM, at=at)
+    _get(p, run, "total_wall_clock_s", _NUM, at=at, optional=True)
+    _get(p, run, "searches", _LIST, at=at, optional=True)
+    _get(p, run, "workers", _LIST, at=at, optional=True)
+    _get(p, run, "reused_searches", _INT0, at=at, optional=True)
+    _get(p, run, "interrupted", _BOOL, at=at, optional=True)
+    if (m := _get(p, run, "machine", _DICT, at=at, optional=True)) is not None:
+        for key, check in (("cpu", _STR), ("cores", _CORES), ("memory_gib", _MEM),
+                           ("python", _STR)):
+            _get(p, m, key, check, at=f"{at}machine.")
+
+
 def _job_summaries(folder) -> list[dict]:
-    """Every job.json under ``folder``; InputError naming the first unreadable one."""
+    """Every job.json under ``folder``, checked; InputError naming the first bad one."""
     from models.errors import InputError
 
     jobs = []
@@ -327,14 +502,19 @@ def _job_summaries(folder) -> list[dict]:
             j = json.loads(p.read_text())
         except (OSError, ValueError) as exc:
             raise InputError(f"{p} is not readable JSON ({exc})") from None
-        if not isinstance(j, dict) or "wall_clock_s" not in j:
-            raise InputError(f"{p} is not a wlplan job summary (no wall_clock_s)")
+        if not isinstance(j, dict):
+            raise InputError(f"{p} is not a wlplan job summary (not a JSON object)")
+        _check_run(p, j)
+        for i, run in enumerate(_get(p, j, "previous_runs", _DICTS, optional=True) or ()):
+            _check_run(p, run, f"previous_runs[{i}].")
         jobs.append(j)
     return jobs
 
 
-def _wall_clock(folder, recs) -> list[str]:
-    jobs = _job_summaries(folder)
+def _wall_clock(folder, recs, jobs) -> list[str]:
+    if not jobs:
+        return ["## Wall-clock\n\n",
+                f"No job.json under `{folder}`, so the wall-clock was not recorded.\n"]
     # a rerun that reused finished searches keeps the runs that computed them
     runs = [r for j in jobs for r in (*j.get("previous_runs", []), j)]
     # a run that reused every search computed nothing and started no workers: count it
@@ -347,16 +527,19 @@ def _wall_clock(folder, recs) -> list[str]:
     paper = req * PAPER_MS_PER_PREDICTION / 1e3
     machines = {json.dumps(r["machine"], sort_keys=True) for r in busy if "machine" in r}
     where = "; ".join(
-        f"{m['cpu']}, {m['cores']} cores, {m['memory_gib']} GiB, Python {m['python']}"
+        f"{m['cpu']}, {m['cores'] or '?'} cores, {m['memory_gib'] or '?'} GiB, "
+        f"Python {m['python']}"
         for m in map(json.loads, sorted(machines))) or "not recorded"
     workers = sorted({len(r.get("workers", [])) for r in busy})
+    stopped = sum(1 for r in busy if r.get("interrupted"))
+    resumed = (f", {stopped} of them interrupted and resumed by the next" if stopped else "")
     reruns = "" if not idle or busy is runs else (
         f" {len(idle)} later run(s) reused every search and computed nothing "
         f"({sum(r.get('total_wall_clock_s', r['wall_clock_s']) for r in idle):.1f} s).")
     return ["## Wall-clock\n\n",
             f"Machine: {where}; Ray workers: {', '.join(map(str, workers))}.\n\n"
             f"Wall-clock of the job(s), start to results written (sum over the {len(busy)} "
-            f"run(s) of {len(jobs)} job(s) that computed): "
+            f"run(s) of {len(jobs)} job(s) that computed{resumed}): "
             f"{wall:.1f} s for {req} "
             f"requested predictions ({comp} computed). At the paper's {PAPER_MS_PER_PREDICTION} "
             f"ms per prediction, serial, the same requests would take {paper:.0f} s "

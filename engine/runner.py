@@ -121,22 +121,29 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
     total = sum(s.scenario.horizon for s in job.searches)
     done_before = sum(s.scenario.horizon for s in job.searches if s.label in reused)
     t0 = time.perf_counter()
-    with tqdm(total=total, initial=done_before, desc=f"job {job.name}", unit="cycle",
-              disable=not progress) as bar:
-        gens = {s.label: _search(s, piles[s.scenario.pile], vturn, lambda n: bar.update(1))
-                for s in todo}
-        done = coord.run(gens) if gens else {}
-    wall = time.perf_counter() - t0
     records = {}
-    for spec in job.searches:
-        if spec.label in reused:
-            records[spec.label] = reused[spec.label]
-            continue
-        if spec.label in coord.failed:
-            continue
-        result, counters = done[spec.label]
-        records[spec.label] = _finish(spec, piles[spec.scenario.pile], result, counters, vturn,
-                                      model, out, job, wall, keys[spec.label])
+    try:
+        with tqdm(total=total, initial=done_before, desc=f"job {job.name}", unit="cycle",
+                  disable=not progress) as bar:
+            gens = {s.label: _search(s, piles[s.scenario.pile], vturn, lambda n: bar.update(1))
+                    for s in todo}
+            done = coord.run(gens) if gens else {}
+        wall = time.perf_counter() - t0
+        for spec in job.searches:
+            if spec.label in reused:
+                records[spec.label] = reused[spec.label]
+                continue
+            if spec.label in coord.failed:
+                continue
+            result, counters = done[spec.label]
+            records[spec.label] = _finish(spec, piles[spec.scenario.pile], result, counters,
+                                          vturn, model, out, job, wall, keys[spec.label])
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM through the CLI
+        # What this run computed is in the cache and the rerun resumes from it, so its
+        # time is part of the job's: recorded here, a resumed run chains it in
+        # previous_runs and `wlplan report` counts it.
+        _record_interrupted(job, out, coord, cache, pool, reused, t0, t_start)
+        raise
     fresh = [records[s.label] for s in todo if s.label in records]
     summary = {"job": job.name, "searches": list(records), "wall_clock_s": wall,
                "reused_searches": len(reused),
@@ -148,8 +155,9 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
                "workers": [] if pool is None else pool.info(),
                "machine": machine_info(),
                "total_wall_clock_s": time.perf_counter() - t_start}
-    if reused:  # the reused results were computed by earlier runs: keep their record
-        summary["previous_runs"] = _previous_runs(out / "job.json")
+    earlier = _earlier_runs(out / "job.json", reused=bool(reused))
+    if earlier:
+        summary["previous_runs"] = earlier
     if coord.failed:
         summary["failed"] = dict(coord.failed)
     write_json(out / "job.json", summary)
@@ -198,16 +206,49 @@ def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
     return rec if all(p.exists() for p in wanted) else None
 
 
-def _previous_runs(path: Path) -> list[dict]:
-    """The runs recorded in an earlier job.json, oldest first (an unreadable one: none)."""
+def _earlier_runs(path: Path, *, reused: bool) -> list[dict]:
+    """The runs recorded in an earlier job.json, oldest first, that this run builds on.
+
+    They are kept where this run reused finished searches (they computed them) or
+    the last run was interrupted (this run resumed from what it cached); otherwise
+    (a completed run, then ``--fresh``) this run's record stands alone. An
+    unreadable job.json gives none.
+    """
     try:
         old = json.loads(path.read_text())
     except (OSError, ValueError):
         return []
-    if not isinstance(old, dict):
+    if not isinstance(old, dict) or not (reused or old.get("interrupted")):
         return []
     earlier = old.pop("previous_runs", [])
     return [*(earlier if isinstance(earlier, list) else []), old]
+
+
+def _record_interrupted(job, out: Path, coord, cache, pool, reused: dict, t0: float,
+                        t_start: float) -> None:
+    """job.json for a run stopped part-way: its time, rounds and cache counts.
+
+    Written on the way out of a Ctrl-C or SIGTERM, so nothing here may block: the
+    workers are asked for their counters with a short timeout, and a failure to
+    record is logged, never raised over the interrupt.
+    """
+    try:
+        workers = [] if pool is None else pool.info(timeout_s=2.0)
+    except Exception:  # noqa: BLE001 - a dying pool: its counters are lost, the run is not
+        workers = []
+    now = time.perf_counter()
+    summary = {"job": job.name, "searches": [s.label for s in job.searches],
+               "interrupted": True, "wall_clock_s": now - t0,
+               "reused_searches": len(reused), "rounds": coord.rounds,
+               "cache": cache.stats.as_dict(), "workers": workers,
+               "machine": machine_info(), "total_wall_clock_s": now - t_start}
+    earlier = _earlier_runs(out / "job.json", reused=bool(reused))
+    if earlier:
+        summary["previous_runs"] = earlier
+    try:
+        write_json(out / "job.json", summary)
+    except Exception:  # noqa: BLE001 - the interrupt is what the caller must see
+        log.exception("could not record the interrupted run in %s", out / "job.json")
 
 
 def machine_info() -> dict:

@@ -30,11 +30,15 @@ class PileSource:
     seed: int | None = 0  # reference pile seed (0–9: the ten piles); None = nominal pile
     path: str | None = None  # .npy file or Zarr store; overrides ``seed``
     array: str | None = None  # array inside a Zarr store (default: the store's root array)
+    # pile K of a [n, ny, nx] Zarr array, such as a plan's piles.zarr (K = 0: before the
+    # first loading, K: after K loadings; negative counts from the end, as in Python)
+    index: int | None = None
 
     def label(self) -> str:
         if self.path is None:
             return "nominal" if self.seed is None else f"seed-{self.seed}"
-        return Path(self.path).stem + (f"-{self.array}" if self.array else "")
+        return (Path(self.path).stem + (f"-{self.array}" if self.array else "")
+                + (f"-{self.index}" if self.index is not None else ""))
 
     def load(self) -> Heightfield:
         """The heightfield; InputError naming the problem for a bad file."""
@@ -47,6 +51,9 @@ class PileSource:
             raise InputError(f"pile file not found: {p}")
         ref = reference_pile(None, relax_to_repose=False)
         origin = ref.origin
+        if p.suffix == ".npy" and self.index is not None:
+            raise InputError(f"{p}: a pile index picks one pile of a Zarr array of piles; "
+                             "a .npy file holds one pile (leave the index out)")
         if p.suffix == ".npy":
             try:
                 z = np.load(p, allow_pickle=False)
@@ -55,7 +62,7 @@ class PileSource:
                 raise InputError(f"cannot read {p} as a .npy array of heights (not a NumPy "
                                  ".npy file of numbers)") from None
         else:
-            z, origin = _zarr_heights(p, self.array, origin)
+            z, origin = _zarr_heights(p, self.array, origin, self.index)
         if p.suffix == ".npy" and z.shape != ref.shape:
             raise InputError(
                 f"{p}: heightfield shape {z.shape} does not match the reference map {ref.shape}"
@@ -67,8 +74,9 @@ class PileSource:
             raise InputError(f"{p}: {exc}") from None
 
 
-def _zarr_heights(path: Path, array: str | None, origin):
-    """Heights [ny, nx] m and origin (x m, y m) of a Zarr array; InputError naming the store."""
+def _zarr_heights(path: Path, array: str | None, origin, index: int | None = None):
+    """Heights [ny, nx] m and origin (x m, y m) of a Zarr array, or of its pile ``index``
+    where it holds [n, ny, nx] piles; InputError naming the store."""
     import zarr
 
     try:
@@ -90,11 +98,22 @@ def _zarr_heights(path: Path, array: str | None, origin):
         raise InputError(f"cannot read a heightfield from Zarr store {path}: {exc}") from None
     if not isinstance(arr, zarr.Array):
         raise InputError(f"{path} has no array {array!r}; arrays in it: {names or 'none'}")
+    where = f"{path}" + (f" array {array!r}" if array else "")
+    if arr.ndim == 3 and index is None:
+        raise InputError(f"{where} holds {arr.shape[0]} piles {list(arr.shape)} (a plan's "
+                         "piles.zarr: before the first loading, then after each one); pick "
+                         "one with --index K (index = K in a job; 0 = the initial pile)")
+    if arr.ndim != 3 and index is not None:
+        raise InputError(f"{where} holds one pile {list(arr.shape)}: an index applies to "
+                         "[n, ny, nx] arrays of piles only (leave it out)")
+    if index is not None and not -arr.shape[0] <= index < arr.shape[0]:
+        raise InputError(f"{where} holds piles 0 to {arr.shape[0] - 1}; index {index} is "
+                         "not one of them")
     # A chunk that is not there reads as the fill value: that is Zarr's own encoding of
     # an all-fill chunk (zarr 3 skips writing those by default), so flat ground at 0 m
     # may have no chunk file, and a store cannot tell that from a lost one.
     try:
-        z = np.asarray(arr[...])
+        z = np.asarray(arr[...] if index is None else arr[index])
         origin = arr.attrs.get("origin", origin)
     except Exception as exc:  # noqa: BLE001 - codecs raise anything (zstd: RuntimeError)
         raise InputError(f"cannot read a heightfield from Zarr store {path}: damaged data "
@@ -161,6 +180,8 @@ class Scenario:
 
     def as_dict(self) -> dict:
         d = asdict(self)
+        if d["pile"]["index"] is None:  # absent, as before it existed: search keys unchanged
+            del d["pile"]["index"]
         d["receiver"] = {"x_m": self.receiver[0], "y_m": self.receiver[1],
                          "theta_deg": math.degrees(self.receiver[2])}
         return d

@@ -241,10 +241,11 @@ class WorkerPool:
 
         return ray.get(futures)
 
-    def info(self) -> list[dict]:
+    def info(self, timeout_s: float | None = None) -> list[dict]:
+        """Each actor's counters (``EvaluationWorker.info``); ``timeout_s`` bounds the wait."""
         import ray
 
-        return ray.get([a.info.remote() for a in self.actors])
+        return ray.get([a.info.remote() for a in self.actors], timeout=timeout_s)
 
     def shutdown(self) -> None:
         import ray

@@ -5,7 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 from models.heightfield import Heightfield
-from models.pile import reference_pile
 
 
 def add_pile_args(parser) -> None:
@@ -14,14 +13,35 @@ def add_pile_args(parser) -> None:
     g.add_argument(
         "--pile", type=Path, metavar="FILE",
         help="heightfield [ny, nx] in metres: a .npy on the reference map's grid, or a Zarr "
-             "array store (its 'origin' attribute places it)",
+             "store (an array's 'origin' attribute places it)",
     )
+    parser.add_argument("--array", default=None, metavar="NAME",
+                        help="array inside a Zarr --pile group (a plan's piles.zarr: "
+                             "predicted or executed)")
+    parser.add_argument("--index", type=int, default=None, metavar="K",
+                        help="pile K of an [n, ny, nx] Zarr array: in a plan's piles.zarr, "
+                             "0 is the initial pile and K the pile after K loadings "
+                             "(negative counts from the end)")
+
+
+def pile_source_from_args(args):
+    """The :class:`engine.scenario.PileSource` the user asked for."""
+    from engine.scenario import PileSource
+    from models.errors import InputError
+
+    zarr_only = [f for f, v in (("--array", args.array), ("--index", args.index))
+                 if v is not None]
+    if zarr_only and (args.pile is None or str(args.pile).endswith(".npy")):
+        many = len(zarr_only) > 1
+        raise InputError(f"{' and '.join(zarr_only)} {'pick' if many else 'picks'} a pile "
+                         f"inside a Zarr --pile store; {'they do' if many else 'it does'} "
+                         "not apply to "
+                         f"{'a seed' if args.pile is None else args.pile}")
+    if args.pile is None:
+        return PileSource(seed=args.seed)
+    return PileSource(seed=None, path=str(args.pile), array=args.array, index=args.index)
 
 
 def pile_from_args(args) -> Heightfield:
     """The pile the user asked for; a clear InputError for a bad file (as in a job file)."""
-    from engine.scenario import PileSource
-
-    if args.pile is None:
-        return reference_pile(args.seed)
-    return PileSource(seed=None, path=str(args.pile)).load()
+    return pile_source_from_args(args).load()

@@ -32,7 +32,9 @@ def run(args) -> int:
     check_out_dir(args.out.parent, "--out", shown=args.out)
     hf = pile_from_args(args)
     cands = listup(hf)
-    name = f"seed {args.seed}" if args.pile is None else str(args.pile)
+    name = f"seed {args.seed}" if args.pile is None else (
+        str(args.pile) + (f" {args.array}" if args.array else "")
+        + (f"[{args.index}]" if args.index is not None else ""))
     # drawn beside it and renamed: a failed render leaves an existing PNG as it was
     tmp = args.out.with_name(f".{args.out.name}.{secrets.token_hex(4)}.png")
     try:

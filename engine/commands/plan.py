@@ -7,14 +7,12 @@ import math
 from pathlib import Path
 
 from engine.commands._args import finite_float
+from engine.commands._piles import add_pile_args, pile_source_from_args
 
 
 def register(sub) -> None:
     p = sub.add_parser("plan", help="plan N loading cycles and execute them in the simulator")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--seed", type=int, default=0, help="reference pile seed (0-9: the ten piles)")
-    g.add_argument("--pile", type=Path, help="heightfield: .npy on the reference grid, or Zarr")
-    p.add_argument("--array", default=None, help="array inside a Zarr --pile store")
+    add_pile_args(p)
     p.add_argument("--strategy", default="greedy",
                    help="nominal, max-loading, greedy or tree (default greedy)")
     p.add_argument("--depth", type=int, default=None,
@@ -53,20 +51,15 @@ def run(args) -> int:
     from engine.execute import closed_loop, replay
     from engine.results import check_search_outputs, record, write_search_outputs
     from engine.runner import load_model
-    from engine.scenario import PileSource, Scenario, vturn_table_for, vturn_table_path
+    from engine.scenario import Scenario, vturn_table_for, vturn_table_path
     from engine.search import check_search, plan
-    from models.errors import InputError
     from models.scenario import Region
 
     depth = args.depth if args.depth is not None else (4 if args.strategy == "tree" else 1)
     check_search(args.strategy, depth, args.cycles)
     check_out_dir(args.out)
     check_search_outputs(args.out)
-    if args.array is not None and (args.pile is None or str(args.pile).endswith(".npy")):
-        raise InputError("--array names an array inside a Zarr --pile; it does not apply to "
-                         f"{'a seed' if args.pile is None else args.pile}")
-    pile = PileSource(seed=args.seed if args.pile is None else None,
-                      path=None if args.pile is None else str(args.pile), array=args.array)
+    pile = pile_source_from_args(args)
     rx, ry, rth = args.receiver
     scenario = Scenario(pile=pile, receiver=(rx, ry, math.radians(rth)),
                         region=Region(*args.region), horizon=args.cycles,

@@ -103,7 +103,8 @@ def test_an_append_after_a_torn_index_line_is_kept(tmp_path):
     b.put_eval("b" * 64, _cands(2.0))
     b.flush()
     fresh = StateCache(tmp_path / "c.zarr")
-    assert fresh.get_eval("a" * 64) is not None and fresh.get_eval("b" * 64) is not None
+    assert np.array_equal(pack(fresh.get_eval("a" * 64)), pack(_cands(1.0)))
+    assert np.array_equal(pack(fresh.get_eval("b" * 64)), pack(_cands(2.0)))
 
 
 def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
@@ -123,7 +124,8 @@ def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
     assert "1 unindexed segments left by interrupted runs" in capsys.readouterr().out
     removed, _ = prune(tmp_path / "c.zarr", 100_000)
     assert removed == 1 and not stray.exists()
-    assert StateCache(tmp_path / "c.zarr").get_eval("a" * 64) is not None
+    kept = StateCache(tmp_path / "c.zarr").get_eval("a" * 64)
+    assert np.array_equal(pack(kept), pack(_cands(1.0)))  # the indexed entry, intact
 
 
 def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):

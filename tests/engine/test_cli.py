@@ -102,5 +102,9 @@ def test_simulator_benchmark_runs(tmp_path):
         [sys.executable, os.path.join(root, "benchmarks", "bench_simulator.py"), "--loadings", "5"],
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )
-    assert r.returncode == 0, r.stderr
-    assert "median" in r.stdout and "check: soil conserved in every loading" in r.stdout
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "median" in r.stdout
+    (check,) = [line for line in r.stdout.splitlines() if line.startswith("check: ")]
+    # the script's own verdict: finite, conserved, plausible loads (see _check there)
+    assert check.startswith("check: soil conserved in every loading") and check.endswith(": True")
+    assert ": False" not in check

@@ -9,10 +9,14 @@ import copy
 import importlib.util
 import json
 import os
+import queue
+import secrets
 import shlex
 import signal
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -40,11 +44,24 @@ def _local_cluster():
     return mod
 
 
+def _token_file(tmp_path) -> Path:
+    """A Ray auth token of this test's own (64 hex digits, as Ray makes them), for
+    RAY_AUTH_TOKEN_PATH: the token-auth cluster then neither reads nor creates
+    ~/.ray/auth_token in the real HOME."""
+    path = tmp_path / "ray_auth_token"
+    path.write_text(secrets.token_hex(32))
+    path.chmod(0o600)
+    return path
+
+
 @pytest.fixture
-def cluster():
+def cluster(tmp_path, monkeypatch):
     import ray
 
     ray.shutdown()  # an embedded Ray left by another module would be joined instead
+    # set before the cluster starts; the cluster's shutdown drops Ray's cached token while
+    # it is still set, so the next Ray in this process reads the usual sources again
+    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(_token_file(tmp_path)))
     lc = _local_cluster()
     with lc.private_ray_tmpdir():
         c = lc.start_local_cluster(nodes=2, cpus_per_node=1)
@@ -96,17 +113,31 @@ def test_job_runs_on_both_nodes_and_matches_in_process(tmp_path, cluster):
 def test_cli_joins_the_script_cluster_and_the_script_stops_cleanly(tmp_path):
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0",
                # The driver too: without it Ray rewrites 127.0.0.1 to this host's LAN address.
-               RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+               RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
+               # cluster and driver share this token, not one in the real ~/.ray
+               RAY_AUTH_TOKEN_PATH=str(_token_file(tmp_path)))
     err = (tmp_path / "cluster.err").open("w")
     proc = subprocess.Popen([sys.executable, str(SCRIPT), "--nodes", "2", "--seconds", "240"],
                             stdout=subprocess.PIPE, stderr=err, text=True, env=env)
+    # A reader thread, so a script that stalls before printing its address fails the test
+    # at a deadline instead of blocking it forever (pytest here has no timeout plugin).
+    out: queue.Queue = queue.Queue()
+    reader = threading.Thread(target=_lines_to, args=(proc.stdout, out), daemon=True)
+    reader.start()
     try:
         lines = []
-        for line in proc.stdout:
+        deadline = time.monotonic() + 180
+        while not (lines and lines[-1].startswith("address: ")):
+            try:
+                line = out.get(timeout=max(deadline - time.monotonic(), 0.0))
+            except queue.Empty:
+                pytest.fail(f"no address from local_cluster.py within 180 s: {''.join(lines)}"
+                            f"{(tmp_path / 'cluster.err').read_text()}")
+            if line is None:
+                pytest.fail(f"local_cluster.py exited before printing its address (rc "
+                            f"{proc.wait()}): {''.join(lines)}"
+                            f"{(tmp_path / 'cluster.err').read_text()}")
             lines.append(line)
-            if line.startswith("address: "):
-                break
-        assert lines and lines[-1].startswith("address: "), "".join(lines)
         address = lines[-1].split()[1]
         tmp = next(x for x in lines if "Ray temp folder " in x)
         tmp = tmp.rsplit("Ray temp folder ", 1)[1].rstrip(")\n")
@@ -121,7 +152,11 @@ def test_cli_joins_the_script_cluster_and_the_script_stops_cleanly(tmp_path):
         workers = json.loads((tmp_path / "out" / "job.json").read_text())["workers"]
         assert len({w["node_id"] for w in workers}) == 2
         proc.send_signal(signal.SIGTERM)
-        assert "cluster stopped" in proc.communicate(timeout=60)[0]
+        proc.wait(timeout=60)
+        rest = []
+        while (line := out.get(timeout=30)) is not None:  # up to the end of its output
+            rest.append(line)
+        assert "cluster stopped" in "".join(rest)
         assert proc.returncode == 0
         assert not Path(tmp).exists()  # its private Ray temp folder is gone with it
     finally:
@@ -129,6 +164,13 @@ def test_cli_joins_the_script_cluster_and_the_script_stops_cleanly(tmp_path):
             proc.kill()
             proc.wait()
         err.close()
+
+
+def _lines_to(stream, out: queue.Queue) -> None:
+    """Every line of ``stream`` into ``out``, then None at its end."""
+    for line in stream:
+        out.put(line)
+    out.put(None)
 
 
 def _yaml(name):

@@ -171,11 +171,20 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
     monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", dying)
     with pytest.raises(KeyboardInterrupt):
         run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
+    # the stopped run's time is recorded, for the resumed run to chain
+    stopped = json.loads((tmp_path / "run" / "job.json").read_text())
+    assert stopped["interrupted"] is True and stopped["rounds"] >= 1
+    assert stopped["total_wall_clock_s"] >= stopped["wall_clock_s"] > 0
+    assert stopped["searches"] == [s.label for s in parse_job(JOB).searches]
+    assert stopped["cache"]["writes"] > 0  # the first round's answers, kept for the rerun
     monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", original)
     resumed = run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
     computed = sum(r["predictions"]["computed"] for r in resumed.values())
     assert 0 < computed < full_computed
     assert_same_plans(resumed, serial)
+    summary = json.loads((tmp_path / "run" / "job.json").read_text())
+    assert "interrupted" not in summary
+    assert summary["previous_runs"] == [stopped]
 
 
 def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table, ray_two_cpus):
@@ -370,28 +379,113 @@ def test_a_search_that_runs_out_of_pile_stops_alone(tmp_path):
     assert json.loads((tmp_path / "out" / "job.json").read_text())["reused_searches"] == 1
 
 
+def _proc_start(pid: int) -> tuple[str, str] | None:
+    """(state, start time) of process ``pid`` from /proc; None once it is gone. The start
+    time tells a reused pid from the process it once was."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return fields[0], fields[19]  # stat fields 3 (state) and 22 (starttime)
+
+
+def _descendants(root: int) -> dict[int, str]:
+    """{pid: start time} of every process whose parent chain leads to ``root`` (Ray's GCS,
+    raylet, agents and, below the raylet, its workers)."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue
+        children.setdefault(ppid, []).append(int(stat.parent.name))
+    out, todo = {}, list(children.get(root, []))
+    while todo:
+        pid = todo.pop()
+        if (info := _proc_start(pid)) is not None:
+            out[pid] = info[1]
+        todo += children.get(pid, [])
+    return out
+
+
+def _survivors(procs: dict[int, str]) -> dict[int, str]:
+    """Those of ``procs`` still running: same pid and start time, not a zombie (an orphan
+    that exited but that this container's init has not reaped yet is gone)."""
+    alive = {}
+    for pid, start in procs.items():
+        info = _proc_start(pid)
+        if info is not None and info[1] == start and info[0] not in "ZX":
+            try:
+                alive[pid] = Path(f"/proc/{pid}/comm").read_text().strip()
+            except OSError:  # gone since
+                continue
+    return alive
+
+
+def _collect(fd: int, chunks: list) -> None:
+    """Append what ``fd`` gives to ``chunks`` until EOF (a reader thread: the pipe never
+    fills, and the test can look at what came so far without blocking on it)."""
+    while chunk := os.read(fd, 4096):
+        chunks.append(chunk)
+
+
 def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
     """SIGTERM (a scheduler stopping the job) ends the run like Ctrl-C: exit 143, one
     line, no Ray processes left (the pool's shutdown ran), and a rerun finishes."""
+    import re
     import signal
+    import threading
     import time
 
     (tmp_path / "job.toml").write_text(
         'model = "neural"\nhorizon = 8\n[[sweep]]\npiles = [0, 1]\n'
         'strategies = ["greedy", "tree"]\ndepths = [4]\n')
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    # Not --quiet: the progress bar on stderr says when cycles are being computed.
     proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "run", "job.toml", "--out",
-                             "out", "--quiet", "--workers", "1"], cwd=tmp_path, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (tmp_path / "out" / "cache.zarr").exists() and time.monotonic() < deadline:
-        time.sleep(0.2)  # the pool is up once the job's cache is made
-    time.sleep(1.0)
-    assert proc.poll() is None, proc.communicate()  # still running: the check means something
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 143, err
-    assert err.strip().splitlines()[-1] == "wlplan run: terminated"
-    assert "SIGTERM received" not in err  # Ray's C++ handler did not take over
+                             "out", "--workers", "1"], cwd=tmp_path, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    err_chunks: list[bytes] = []
+    reader = threading.Thread(target=_collect, args=(proc.stderr.fileno(), err_chunks),
+                              daemon=True)
+    reader.start()
+    seen: dict[int, str] = {}  # every process below the CLI while it ran
+    try:
+        # One cycle done (the bar at k/32, k >= 1): Ray and the worker are up, the job is
+        # mid-way (it takes ~5 s here, the first cycle ~0.3 s) and the cache holds answers.
+        done_one = re.compile(rb"\| *[1-9][0-9]*/32 \[")
+        deadline = time.monotonic() + 180
+        while not done_one.search(b"".join(err_chunks)):
+            assert proc.poll() is None, b"".join(err_chunks).decode(errors="replace")
+            assert time.monotonic() < deadline, "no cycle finished within 180 s"
+            seen.update(_descendants(proc.pid))
+            time.sleep(0.05)
+        seen.update(_descendants(proc.pid))
+        assert any(_proc_start(pid) for pid in seen), "no Ray process seen below the CLI"
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=120)
+        reader.join(timeout=30)
+        err = b"".join(err_chunks).decode(errors="replace")
+        assert proc.returncode == 143, err
+        assert err.strip().splitlines()[-1] == "wlplan run: terminated"
+        assert "SIGTERM received" not in err  # Ray's C++ handler did not take over
+        # Nothing the run started outlives it; a few seconds' grace for processes that
+        # were told to stop and are on their way out.
+        deadline = time.monotonic() + 20
+        while (left := _survivors(seen)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not left, f"left running after the CLI exited: {left}"
+        stopped = json.loads((tmp_path / "out" / "job.json").read_text())
+        assert stopped["interrupted"] is True  # what the rerun resumes from is recorded
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for pid in _survivors(seen):
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        proc.stderr.close()
     r = wlplan("run", "job.toml", "--out", "out", "--quiet", "--workers", "1", cwd=tmp_path)
     assert r.returncode == 0, r.stderr

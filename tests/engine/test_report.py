@@ -4,6 +4,7 @@ import re
 import numpy as np
 import pytest
 
+from engine import coordinator as coord_mod
 from engine.job import parse_job
 from engine.report import write_report
 from engine.runner import run_job
@@ -57,3 +58,30 @@ def test_wall_clock_counts_the_runs_that_computed_reused_results(tmp_path):
     again = re.search(r"1 later run\(s\) reused every search and computed nothing "
                       r"\(([0-9.]+) s\)", text)
     assert again and float(again.group(1)) == pytest.approx(rerun["total_wall_clock_s"], abs=0.1)
+
+
+def test_wall_clock_counts_an_interrupted_run(tmp_path, monkeypatch):
+    job = {"model": "oracle", "horizon": 2, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
+    out = tmp_path / "run"
+    original = coord_mod.LocalBackend.evaluate
+    calls = {"n": 0}
+
+    def dying(self, batches):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return original(self, batches)
+
+    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)
+    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", original)
+    run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)
+    summary = json.loads((out / "job.json").read_text())
+    runs = [*summary["previous_runs"], summary]
+    text = write_report(out, tmp_path / "report").read_text()
+    wall = re.search(r"sum over the 2 run\(s\) of 1 job\(s\) that computed, 1 of them "
+                     r"interrupted and resumed by the next\): ([0-9.]+) s", text)
+    assert wall, text
+    assert float(wall.group(1)) == pytest.approx(
+        sum(r["total_wall_clock_s"] for r in runs), abs=0.1)

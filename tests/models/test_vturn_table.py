@@ -1,5 +1,6 @@
 """V-turn look-up table: hash/rebuild/stale logic, interpolation, bad input, CLI, benchmark."""
 
+import dataclasses
 import json
 import math
 import os
@@ -185,7 +186,9 @@ def test_shipped_table_at_its_nodes_is_the_direct_model():
     """Regression: at some nodes the look-up took another branch (28 % off in time).
 
     Wrapping the heading moved it 2e-16 below the node, into the cell below,
-    where a branch missing at corners of ~1e-16 weight was refused.
+    where a branch missing at corners of ~1e-16 weight was refused. Every node is
+    checked against the node optima the table stores, and those, at a few nodes,
+    against the direct model recomputed here (it costs ~10-100 ms a pose).
     """
     table = VTurnTable.open(DEFAULT_PATH)
     poses = DEFAULT_GRID.poses()
@@ -194,6 +197,19 @@ def test_shipped_table_at_its_nodes_is_the_direct_model():
         want = (table.t1, table.w1, table.t2[..., k], table.w2[..., k])
         for g, w in zip(got, want, strict=True):
             np.testing.assert_allclose(g, w.ravel(), rtol=2e-3)
+    rng = np.random.default_rng(5)
+    for i in rng.choice(len(poses), size=6, replace=False):
+        k = int(rng.integers(len(DEFAULT_GRID.mass)))
+        m = DEFAULT_GRID.mass[k]
+        c = vturn_cost(poses[i], mass=m)
+        direct = [c.t1, c.w1, c.t2, c.w2]
+        ijk = np.unravel_index(i, DEFAULT_GRID.shape[:3])  # poses() runs in C order
+        stored = [table.t1[ijk], table.w1[ijk], table.t2[(*ijk, k)], table.w2[(*ijk, k)]]
+        # built on another machine, maybe: equal up to float rounding, not bit for bit
+        np.testing.assert_allclose(stored, direct, rtol=1e-9, err_msg=f"node {i}")
+        got = table.lookup(poses[i:i + 1], m)
+        # the leg tables are linear over 1 cm of leg; the direct model's time has 10 ms steps
+        np.testing.assert_allclose([v[0] for v in got], direct, rtol=2e-3, err_msg=f"node {i}")
 
 
 def _direct(task):
@@ -263,9 +279,14 @@ def test_cli_bad_input_is_one_line_exit_2(args):
 def test_benchmark_runs_quick():
     r = subprocess.run([sys.executable, "benchmarks/bench_vturn.py", "--quick"], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 0, r.stdout + r.stderr
     assert "lookup, batch" in r.stdout and "table vs direct" in r.stdout
-    assert "equals the direct model's node values" in r.stdout  # the script's own check
+    (check,) = [line for line in r.stdout.splitlines() if line.startswith("check: ")]
+    # the script's own verdicts: the direct model recomputed at the tiny grid's 8 nodes
+    # × 2 mass nodes, and the table's stored node optima at every node
+    assert "at 16 (node, mass node) pairs equals the direct model vturn_cost" in check
+    verdicts = [part.rsplit(": ", 1)[1] for part in check.split("; ")]
+    assert verdicts == ["True", "True", "not checked (--quick grid)"], check
 
 
 def test_build_table_parallel_equals_serial():
@@ -273,4 +294,12 @@ def test_build_table_parallel_equals_serial():
                              mass=(0.0, 1000.0, 2))
     a = build_table(grid=grid, workers=1, progress=False)
     b = build_table(grid=grid, workers=2, progress=False)
-    np.testing.assert_array_equal(a.t2, b.t2)
+    fields = [f.name for f in dataclasses.fields(VTurnTable)
+              if isinstance(getattr(a, f.name), np.ndarray)]
+    # every array the table stores, so a field added later is compared too
+    assert {"t1", "w1", "t2", "w2", "switch", "lengths", "branch_objective", "branch_legs",
+            "leg_time", "leg_work"} <= set(fields)
+    for name in fields:
+        # NaN marks a pruned branch (branch_objective): equal where both are NaN
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert a.grid == b.grid and a.param_hash == b.param_hash

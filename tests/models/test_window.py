@@ -24,12 +24,14 @@ def test_window_shapes_and_dig_point_location(pile):
                                  int(round((x - pile.origin[0]) / 0.1))]) < 0.08
 
 
+@pytest.mark.parametrize("spec", [PHI_WINDOW, PSI_WINDOW], ids=["phi", "psi"])
 @pytest.mark.parametrize("k", [0, 5, 9])
-def test_cutout_replace_roundtrip_is_exact(pile, k):
+def test_cutout_replace_roundtrip_is_exact(pile, k, spec):
+    # exact by design: replace resamples only the change, and an unchanged window has none
     pose = listup(pile)[k]
-    out = replace(pile, pose, cutout(pile, pose, PHI_WINDOW))
-    assert np.abs(out.z - pile.z).max() <= 1e-3
-    assert abs(out.volume() - pile.volume()) <= 1e-3 * pile.volume()
+    out = replace(pile, pose, cutout(pile, pose, spec), spec)
+    assert np.array_equal(out.z, pile.z)
+    assert out.volume() == pile.volume()
 
 
 def test_replace_writes_the_change_with_the_window_volume(pile):

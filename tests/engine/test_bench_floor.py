@@ -1,0 +1,22 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
+    """--quick profiles a tiny search; its check compares with the serial evaluator, and a
+    job.json's floor line reports the busiest worker's busy seconds."""
+    job = {"wall_clock_s": 10.0, "computed_this_run": {"predictions": 1000},
+           "workers": [{"busy_s": 6.0}, {"busy_s": 8.0}]}
+    (tmp_path / "job.json").write_text(json.dumps(job))
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_floor.py"), "--quick",
+                        "--job", str(tmp_path / "job.json")], capture_output=True, text=True,
+                       timeout=600, cwd=ROOT)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "check: the first decision equals the serial evaluator's: True" in r.stdout
+    assert "floor (busiest worker, no overhead) 8.0 s" in r.stdout
+    assert "14.000 core-ms per computed prediction" in r.stdout
+    assert "70% of the graph" in r.stdout
