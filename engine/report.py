@@ -515,8 +515,17 @@ def _wall_clock(folder, recs, jobs) -> list[str]:
     if not jobs:
         return ["## Wall-clock\n\n",
                 f"No job.json under `{folder}`, so the wall-clock was not recorded.\n"]
-    # a rerun that reused finished searches keeps the runs that computed them
-    runs = [r for j in jobs for r in (*j.get("previous_runs", []), j)]
+    # a rerun that reused finished searches keeps the runs that computed them; a run
+    # found twice (a job folder copied under the results folder, or chained by two
+    # job.json files) is one run: its record, less the chain, is the same
+    runs, seen = [], set()
+    for r in (r for j in jobs for r in (*j.get("previous_runs", []), j)):
+        key = json.dumps({k: v for k, v in r.items() if k != "previous_runs"}, sort_keys=True)
+        if key not in seen:
+            seen.add(key)
+            runs.append(r)
+    jobs = list({json.dumps({k: v for k, v in j.items() if k != "previous_runs"},
+                            sort_keys=True): j for j in jobs}.values())
     # a run that reused every search computed nothing and started no workers: count it
     # apart, so the wall-clock and the worker count are those of the runs that computed
     idle = [r for r in runs if r.get("reused_searches", 0) >= len(r.get("searches", [None]))]

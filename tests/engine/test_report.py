@@ -85,3 +85,18 @@ def test_wall_clock_counts_an_interrupted_run(tmp_path, monkeypatch):
     assert wall, text
     assert float(wall.group(1)) == pytest.approx(
         sum(r["total_wall_clock_s"] for r in runs), abs=0.1)
+
+
+def test_wall_clock_counts_a_copied_job_folder_once(tmp_path):
+    """Records of a copied job folder are de-duplicated; its job.json must be too."""
+    import shutil
+
+    job = {"model": "oracle", "horizon": 1, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
+    out = tmp_path / "results"
+    run_job(parse_job(job), out / "run", workers=0, model=MODEL, progress=False)
+    shutil.copytree(out / "run", out / "copy")
+    wall = json.loads((out / "run" / "job.json").read_text())["total_wall_clock_s"]
+    text = write_report(out, tmp_path / "report").read_text()
+    m = re.search(r"sum over the 1 run\(s\) of 1 job\(s\) that computed\): ([0-9.]+) s", text)
+    assert m, text
+    assert float(m.group(1)) == pytest.approx(wall, abs=0.1)
