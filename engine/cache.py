@@ -203,27 +203,11 @@ class StateCache:
         self._writer = None  # its pending write, if any
         if self.path is not None:
             _single_threaded_blosc()
-            import zarr
-
-            from models.errors import InputError
-
-            # Read and check everything before writing anything: a store that is not a
-            # cache (someone's pile store) or is damaged at its root is refused untouched.
+            # Read and check everything before writing anything: a folder that is not a
+            # cache (someone's pile store, a results folder) or is damaged is refused
+            # untouched.
+            self._root = _open_store(self.path)
             self._index = _read_index(self.path / "index.jsonl")
-            try:
-                self._root = zarr.open_group(str(self.path), mode="a")
-                found = self._root.attrs.get("format")
-            except Exception as exc:  # a damaged store can fail in many ways
-                raise InputError(f"state cache {self.path} is damaged ({type(exc).__name__}: "
-                                 f"{exc}); move it aside or use another --cache") from None
-            if found not in (None, CACHE_FORMAT) or (found is None and any(
-                    k not in ("evals", "children") for k in self._root.keys())):
-                raise InputError(f"{self.path} is not a wlplan state cache (format "
-                                 f"{found!r}); use another --cache")
-            self._root.attrs["format"] = CACHE_FORMAT
-            for g in ("evals", "children"):
-                if g not in self._root:
-                    self._root.create_group(g)
             self._segments = 1 + max((int(e["s"][4:]) for e in self._index.values()),
                                      default=0)
 
@@ -449,21 +433,107 @@ class StateCache:
             self._mem_size -= old[0].nbytes
 
 
+def _open_store(path: Path):
+    """The root group of the state cache at ``path``, made if the folder is absent or
+    empty. Any other folder is first read, never written: one that is not a cache, or
+    is damaged, is refused as it is (:class:`models.errors.InputError`)."""
+    import warnings
+
+    import zarr
+
+    with warnings.catch_warnings():
+        # zarr warns, over several lines of stderr, about a folder in a store that is not
+        # one of its nodes; the refusal below is the one line that matters
+        warnings.simplefilter("ignore", UserWarning)
+        if path.exists():
+            _check_store(path)
+        try:
+            root = zarr.open_group(str(path), mode="a")
+            # rewritten only when missing: jobs sharing a store open it concurrently
+            if root.attrs.get("format") != CACHE_FORMAT:
+                root.attrs["format"] = CACHE_FORMAT
+            for g in ("evals", "children"):
+                if g not in root:
+                    root.create_group(g)
+        except Exception as exc:  # a damaged store can fail in many ways
+            raise _damaged(path, exc) from None
+    return root
+
+
+def _check_store(path: Path) -> None:
+    """Refuse an existing ``path`` that is not an empty folder or a state cache, reading
+    only. Stores written before the format attribute was checked can lack it; they are
+    known by holding nothing but the cache's two groups."""
+    import zarr
+
+    from models.errors import InputError
+
+    def refuse(what: str):
+        return InputError(f"{path} is not a wlplan state cache ({what}); use another --cache")
+
+    if not path.is_dir():
+        raise refuse("it is a file")
+    names = sorted(e.name for e in path.iterdir())
+    if not names:
+        return
+    if "zarr.json" not in names:
+        shown = ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+        hint = (f"; the cache of that results folder is {path / 'cache.zarr'}"
+                if "job.json" in names and "cache.zarr" in names else "")
+        raise refuse(f"a folder without zarr.json, holding {shown}{hint}")
+    try:
+        meta = json.loads((path / "zarr.json").read_bytes())
+        kind = meta.get("node_type")
+    except (OSError, ValueError, AttributeError) as exc:
+        raise _damaged(path, exc) from None
+    if kind == "array":
+        raise InputError(f"{path} is a Zarr array, not a wlplan state cache; "
+                         "use another --cache")
+    try:
+        root = zarr.open_group(str(path), mode="r")
+        found = root.attrs.get("format")
+        if found not in (None, CACHE_FORMAT):
+            raise refuse(f"format {found!r}")
+        members = dict(root.members())
+    except InputError:
+        raise
+    except Exception as exc:  # a damaged store can fail in many ways
+        raise _damaged(path, exc) from None
+    if found is None and any(k not in ("evals", "children") for k in members):
+        raise refuse(f"a Zarr group holding {', '.join(sorted(members))}")
+    for g in ("evals", "children"):
+        if g in members and not isinstance(members[g], zarr.Group):
+            raise _damaged(path, TypeError(f"{g} is not a group"))
+
+
+def _damaged(path: Path, exc: Exception):
+    from models.errors import InputError
+
+    return InputError(f"state cache {path} is damaged ({type(exc).__name__}: {exc}); "
+                      "move it aside or use another --cache")
+
+
 def _read_index(path: Path) -> dict[str, dict]:
-    """key → entry; a line cut short by an interrupted append is skipped."""
-    index = {}
+    """key → entry; a damaged line (cut short by an interrupted append, or junk) is skipped.
+
+    Read as bytes and decoded line by line: a stray non-UTF-8 byte spoils its own line,
+    not the whole index.
+    """
+    index, bad = {}, 0
     if path.exists():
-        for line in path.read_text().splitlines():
+        for line in path.read_bytes().splitlines():
             try:
-                e = json.loads(line)
+                e = json.loads(line.decode("utf-8"))
                 ok = (isinstance(e["k"], str) and isinstance(e["s"], str)
                       and e["s"].startswith("seg-") and e["s"][4:].isdigit())
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, KeyError, TypeError):  # UnicodeDecodeError is a ValueError
                 ok = False
             if ok:
                 index[e["k"]] = e
             else:
-                log.warning("skipping a damaged line of %s", path)
+                bad += 1
+    if bad:
+        log.warning("skipping %d damaged line%s of %s", bad, "s" * (bad > 1), path)
     return index
 
 

@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
+from pathlib import Path
 
 from models.errors import InputError
 
@@ -43,7 +45,33 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
             continue  # a command whose module is not in this build
         module.register(sub)
+    for command in sub.choices.values():
+        _harden(command)
     return parser
+
+
+# Python 3.11's argparse takes only -5 and -.5 for negative numbers: `--dig 2 3 -1e1`
+# failed with "expected 3 arguments", -1e1 read as an unknown option. Newer argparse
+# uses the first pattern itself; -inf and -nan are let through so that finite_float
+# names them. No sub-command has options that look like these.
+_NEGATIVE_NUMBER = re.compile(r"-\.?\d|-(inf|nan)", re.IGNORECASE)
+
+
+def _harden(parser: argparse.ArgumentParser) -> None:
+    """Values argparse would misread: negative numbers with exponents, empty paths."""
+    parser._negative_number_matcher = _NEGATIVE_NUMBER
+    for action in parser._actions:
+        if action.type is Path:
+            action.type = _path
+
+
+def _path(text: str) -> Path:
+    """argparse type of path arguments. Path("") is the current folder: `--out ""` (an
+    unset variable, usually) would write results into it."""
+    if not text:
+        raise argparse.ArgumentTypeError("empty path; name a file or folder "
+                                         "(. for the current folder)")
+    return Path(text)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -100,15 +128,15 @@ def _terminate_on_sigterm():
 
 
 def _os_error(exc: OSError, args) -> str:
-    """One line for an OSError: on an output (under --out, --cache-dir or --cache, or a
-    temp file beside one) it is a failed write, not a missing input."""
+    """One line for an OSError: on an output (under --out, --cache-dir or --cache, the
+    --plot file, or a temp file beside one) it is a failed write, not a missing input."""
     name = exc.filename
     why = exc.strerror or str(exc)
     if name is None:
         return why
     name = os.fsdecode(name)
     f = os.path.abspath(name)
-    for key in ("out", "cache_dir", "cache"):
+    for key in ("out", "cache_dir", "cache", "plot"):
         o = getattr(args, key, None)
         if not isinstance(o, str | os.PathLike):
             continue
@@ -117,6 +145,9 @@ def _os_error(exc: OSError, args) -> str:
         if (f == o or f.startswith(o + os.sep) or (os.path.dirname(f) == os.path.dirname(o)
                                                   and os.path.basename(f).startswith(
                                                       (base, "." + base)))):
+            folder = os.path.dirname(name)
+            if isinstance(exc, FileNotFoundError) and folder and not os.path.isdir(folder):
+                return f"cannot write {name}: folder {folder} does not exist"
             return f"cannot write {name}: {why}"
     if isinstance(exc, FileNotFoundError):
         return f"file not found: {name}"

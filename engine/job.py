@@ -55,8 +55,15 @@ class SearchSpec:
     def label(self) -> str:
         s = self.scenario
         w = "" if s.weights == WEIGHTS else "-w" + "-".join(f"{v:g}" for v in s.weights)
+        # a site other than the reference one is part of the name, as the weights are, so
+        # two jobs of different sites never share a results folder
+        site = "" if s.receiver == tuple(RECEIVER_POSE) else "-recv" + "_".join(
+            f"{v:g}" for v in (s.receiver[0], s.receiver[1], math.degrees(s.receiver[2])))
+        if s.region != DIG_REGION:
+            r = s.region
+            site += "-region" + "_".join(f"{v:g}" for v in (r.x_min, r.x_max, r.y_min, r.y_max))
         loop = "-closed" if self.closed_loop else ""
-        return f"{s.pile.label()}/N{s.horizon}/{self.strategy}-d{self.depth}{w}{loop}"
+        return f"{s.pile.label()}/N{s.horizon}/{self.strategy}-d{self.depth}{w}{site}{loop}"
 
 
 @dataclass(frozen=True)
@@ -99,7 +106,12 @@ def parse_job(data: dict, *, base: Path = Path("."), name: str = "job") -> Job:
         if merged["save_piles"] is None:
             merged["save_piles"] = True
         for spec in _sweep(merged, data, base, f"sweep {i + 1}"):
-            searches.setdefault(spec.label, spec)  # the same search twice runs once
+            other = searches.setdefault(spec.label, spec)  # the same search twice runs once
+            if other != spec:
+                raise InputError(
+                    f"sweep {i + 1}: two different searches would share the results folder "
+                    f"{spec.label} (piles {_where(other)} and {_where(spec)}); give the pile "
+                    "files different names")
     if not searches:
         raise InputError("job: no searches (empty piles or strategies)")
     return Job(name=str(data.get("name", name)), model=model, searches=tuple(searches.values()),
@@ -124,6 +136,7 @@ def _sweep(sw: dict, top: dict, base: Path, where: str):
     save = _bool(sw["save_piles"], "save_piles")
     receiver = _floats(top.get("receiver", [RECEIVER_POSE[0], RECEIVER_POSE[1],
                                             math.degrees(RECEIVER_POSE[2])]), 3, "receiver", where)
+    receiver[2] = (receiver[2] + 180.0) % 360.0 - 180.0  # a heading, as the CLI takes it
     r = top.get("region")
     try:
         region = DIG_REGION if r is None else Region(*_floats(r, 4, "region", where))
@@ -148,6 +161,11 @@ def _sweep(sw: dict, top: dict, base: Path, where: str):
                         yield SearchSpec(sc, strategy, d, loop, save)
 
 
+def _where(spec: SearchSpec) -> str:
+    p = spec.scenario.pile
+    return p.path if p.path is not None else f"seed {p.seed}"
+
+
 def _pile(p, base: Path, where: str) -> PileSource:
     if isinstance(p, bool):
         raise InputError(f"{where}: piles entries are seeds (int) or {{path = ...}}, got {p!r}")
@@ -166,6 +184,9 @@ def _pile(p, base: Path, where: str) -> PileSource:
         if p.get("array") is not None and not isinstance(p["array"], str):
             raise InputError(f"{where}: a pile's array must be a name (string), "
                              f"got {p['array']!r}")
+        if p.get("array") is not None and path.suffix == ".npy":
+            raise InputError(f"{where}: {path} is a .npy file, which holds one array: "
+                             "leave out array (it names an array inside a Zarr store)")
         index = p.get("index")
         if index is not None and (isinstance(index, bool) or not isinstance(index, int)):
             raise InputError(f"{where}: a pile's index must be a whole number (the pile K of "

@@ -76,6 +76,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         # that many worker processes at once (99 of them brought this box to a halt).
         raise InputError(f"--workers {workers} is more than this machine's {cores} cores "
                          "(each worker takes one; use --address for a cluster)")
+    _check_outputs(out, job)
     if address is not None and workers != 0:
         from workers.pool import check_reachable
 
@@ -142,7 +143,7 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
         # What this run computed is in the cache and the rerun resumes from it, so its
         # time is part of the job's: recorded here, a resumed run chains it in
         # previous_runs and `wlplan report` counts it.
-        _record_interrupted(job, out, coord, cache, pool, reused, t0, t_start)
+        _record_interrupted(job, out, coord, cache, pool, reused, records, t0, t_start)
         raise
     fresh = [records[s.label] for s in todo if s.label in records]
     summary = {"job": job.name, "searches": list(records), "wall_clock_s": wall,
@@ -155,7 +156,8 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
                "workers": [] if pool is None else pool.info(),
                "machine": machine_info(),
                "total_wall_clock_s": time.perf_counter() - t_start}
-    earlier = _earlier_runs(out / "job.json", reused=bool(reused))
+    earlier = _earlier_runs(out / "job.json", reused=bool(reused),
+                            written={s.label for s in todo if s.label in records})
     if earlier:
         summary["previous_runs"] = earlier
     if coord.failed:
@@ -170,6 +172,28 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
                          f"finished and their results are in {out}; a rerun of the corrected "
                          "job reuses them")
     return records
+
+
+def _check_outputs(out: Path, job: Job) -> None:
+    """Refuse, before any work, an output in OUT that nothing could replace: a file
+    where a folder goes or the reverse (found only after hours of compute otherwise)."""
+    from engine.results import check_search_outputs
+    from models.errors import InputError
+
+    for name, folder in (("job.json", False), ("cache.zarr", True), ("vturn_cache", True)):
+        p = out / name
+        if os.path.lexists(p) and p.is_dir() != folder:
+            raise InputError(f"{p} exists and is {'not ' if folder else ''}a folder; move it "
+                             "aside")
+    for spec in job.searches:
+        folder = out / spec.label
+        rel = folder.relative_to(out)
+        for part in [*reversed(rel.parents)][1:] + [rel]:  # seed-0, seed-0/N15, ...
+            p = out / part
+            if os.path.lexists(p) and not p.is_dir():
+                raise InputError(f"{p} exists and is not a folder (the results of "
+                                 f"{spec.label} go there); move it aside")
+        check_search_outputs(folder)
 
 
 def search_key(spec, hf, model_id: str, vturn_id: str, *, plots: bool) -> str:
@@ -206,26 +230,33 @@ def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
     return rec if all(p.exists() for p in wanted) else None
 
 
-def _earlier_runs(path: Path, *, reused: bool) -> list[dict]:
-    """The runs recorded in an earlier job.json, oldest first, that this run builds on.
+def _earlier_runs(path: Path, *, reused: bool, written: set[str]) -> list[dict]:
+    """The runs recorded in an earlier job.json, oldest first, that OUT still owes to.
 
-    They are kept where this run reused finished searches (they computed them) or
-    the last run was interrupted (this run resumed from what it cached); otherwise
-    (a completed run, then ``--fresh``) this run's record stands alone. An
-    unreadable job.json gives none.
+    All of them are kept where this run reused finished searches (they computed
+    them). Otherwise a run is kept if it wrote results that this run did not replace
+    (``written``: the labels this run wrote; another job's searches in the same OUT,
+    or this job's failed ones), and the last run if it was interrupted (this run
+    resumed from what it cached); a run whose every result this run rewrote
+    (``--fresh`` on a finished job) is dropped. An unreadable job.json gives none.
     """
     try:
         old = json.loads(path.read_text())
     except (OSError, ValueError):
         return []
-    if not isinstance(old, dict) or not (reused or old.get("interrupted")):
+    if not isinstance(old, dict):
         return []
     earlier = old.pop("previous_runs", [])
-    return [*(earlier if isinstance(earlier, list) else []), old]
+    chain = [r for r in (earlier if isinstance(earlier, list) else []) if isinstance(r, dict)]
+    chain.append(old)
+    if reused:
+        return chain
+    return [r for r in chain if (r is old and r.get("interrupted"))
+            or set(r.get("searches") or ()) - written]
 
 
-def _record_interrupted(job, out: Path, coord, cache, pool, reused: dict, t0: float,
-                        t_start: float) -> None:
+def _record_interrupted(job, out: Path, coord, cache, pool, reused: dict, records: dict,
+                        t0: float, t_start: float) -> None:
     """job.json for a run stopped part-way: its time, rounds and cache counts.
 
     Written on the way out of a Ctrl-C or SIGTERM, so nothing here may block: the
@@ -242,7 +273,9 @@ def _record_interrupted(job, out: Path, coord, cache, pool, reused: dict, t0: fl
                "reused_searches": len(reused), "rounds": coord.rounds,
                "cache": cache.stats.as_dict(), "workers": workers,
                "machine": machine_info(), "total_wall_clock_s": now - t_start}
-    earlier = _earlier_runs(out / "job.json", reused=bool(reused))
+    # results written before the interrupt (in _finish) replaced their earlier ones
+    written = {s.label for s in job.searches if s.label in records and s.label not in reused}
+    earlier = _earlier_runs(out / "job.json", reused=bool(reused), written=written)
     if earlier:
         summary["previous_runs"] = earlier
     try:

@@ -71,7 +71,9 @@ class PileSource:
         try:
             return Heightfield(z, origin, ref.cell)
         except InputError as exc:  # a job reads many piles: say which one is bad
-            raise InputError(f"{p}: {exc}") from None
+            where = (f"{p}" + (f" array {self.array!r}" if self.array else "")
+                     + (f" pile {self.index}" if self.index is not None else ""))
+            raise InputError(f"{where}: {exc}") from None
 
 
 def _zarr_heights(path: Path, array: str | None, origin, index: int | None = None):
@@ -99,11 +101,14 @@ def _zarr_heights(path: Path, array: str | None, origin, index: int | None = Non
     if not isinstance(arr, zarr.Array):
         raise InputError(f"{path} has no array {array!r}; arrays in it: {names or 'none'}")
     where = f"{path}" + (f" array {array!r}" if array else "")
+    if arr.ndim not in (2, 3):
+        raise InputError(f"{where} has shape {list(arr.shape)}: neither one pile [ny, nx] nor "
+                         "a stack of piles [n, ny, nx]")
     if arr.ndim == 3 and index is None:
         raise InputError(f"{where} holds {arr.shape[0]} piles {list(arr.shape)} (a plan's "
                          "piles.zarr: before the first loading, then after each one); pick "
                          "one with --index K (index = K in a job; 0 = the initial pile)")
-    if arr.ndim != 3 and index is not None:
+    if arr.ndim == 2 and index is not None:
         raise InputError(f"{where} holds one pile {list(arr.shape)}: an index applies to "
                          "[n, ny, nx] arrays of piles only (leave it out)")
     if index is not None and not -arr.shape[0] <= index < arr.shape[0]:

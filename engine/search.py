@@ -25,6 +25,10 @@ from models.heightfield import Heightfield
 from models.scenario import DIG_REGION, DUMP_TIME, NORMALISATION, WEIGHTS, Normalisation, Region
 
 STRATEGIES = ("nominal", "max-loading", "greedy", "tree")
+# A reference pile holds ≈ 164 m³, ≈ 55 full buckets: a horizon beyond this bound cannot
+# be planned on any pile of the map, and refusing it up front saves a job hours of
+# compute before it fails.
+MAX_HORIZON = 1000
 _TIE = 1e-9  # relative: costs this close count as equal, so last-bit float noise between
 #              batched and one-at-a-time evaluation cannot flip a decision
 
@@ -138,6 +142,9 @@ def check_search(strategy: str, depth: int, horizon: int) -> None:
         raise InputError(f"unknown strategy {strategy!r}; choose one of {', '.join(STRATEGIES)}")
     if not isinstance(horizon, int) or horizon < 1:
         raise InputError(f"horizon N must be a positive integer, got {horizon!r}")
+    if horizon > MAX_HORIZON:
+        raise InputError(f"horizon N = {horizon} is more than {MAX_HORIZON} loading cycles "
+                         "(a pile runs out of dig candidates long before)")
     if not isinstance(depth, int) or depth < 1:
         raise InputError(f"depth d must be a positive integer, got {depth!r}")
     if depth > horizon:

@@ -38,6 +38,9 @@ def check_out_dir(path, option: str = "--out", *, shown=None) -> None:
 
     from models.errors import InputError
 
+    if isinstance(path, str) and not path:
+        # Path("") is the current folder, which an empty value (an unset variable) never meant
+        raise InputError(f"{option}: empty path; name a folder (. for the current one)")
     path = Path(path)
     given = f"{option} {path if shown is None else shown}"
     for p in (path, *path.parents):

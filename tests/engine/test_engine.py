@@ -367,11 +367,12 @@ def test_a_search_that_runs_out_of_pile_stops_alone(tmp_path):
                                        'region = [0.0, 0.6, 0.0, 6.0]\n')
     r = wlplan("run", "job.toml", "--out", "out", "--workers", "0", "--quiet", cwd=tmp_path)
     assert r.returncode == 2 and "1 of 2 search(es) stopped" in r.stderr
-    assert "seed-0/N40/greedy-d1: no dig candidates left" in r.stderr
-    assert (tmp_path / "out" / "seed-0" / "N1" / "greedy-d1" / "results.json").exists()
+    assert "seed-0/N40/greedy-d1-region0_0.6_0_6: no dig candidates left" in r.stderr
+    label = "greedy-d1-region0_0.6_0_6"  # a dig region other than the reference one
+    assert (tmp_path / "out" / "seed-0" / "N1" / label / "results.json").exists()
     assert not (tmp_path / "out" / "seed-0" / "N40").exists()
     summary = json.loads((tmp_path / "out" / "job.json").read_text())
-    assert list(summary["failed"]) == ["seed-0/N40/greedy-d1"]
+    assert list(summary["failed"]) == ["seed-0/N40/greedy-d1-region0_0.6_0_6"]
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = [1]\n'
                                        'region = [0.0, 0.6, 0.0, 6.0]\n')
     r = wlplan("run", "job.toml", "--out", "out", "--workers", "0", "--quiet", cwd=tmp_path)
