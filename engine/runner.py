@@ -76,7 +76,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         # that many worker processes at once (99 of them brought this box to a halt).
         raise InputError(f"--workers {workers} is more than this machine's {cores} cores "
                          "(each worker takes one; use --address for a cluster)")
-    _check_outputs(out, job)
+    _check_outputs(out, job, own_cache=cache_path is None)
     if address is not None and workers != 0:
         from workers.pool import check_reachable
 
@@ -174,13 +174,15 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
     return records
 
 
-def _check_outputs(out: Path, job: Job) -> None:
+def _check_outputs(out: Path, job: Job, *, own_cache: bool) -> None:
     """Refuse, before any work, an output in OUT that nothing could replace: a file
     where a folder goes or the reverse (found only after hours of compute otherwise)."""
     from engine.results import check_search_outputs
     from models.errors import InputError
 
     for name, folder in (("job.json", False), ("cache.zarr", True), ("vturn_cache", True)):
+        if name == "cache.zarr" and not own_cache:
+            continue  # --cache elsewhere: OUT/cache.zarr is not this run's
         p = out / name
         if os.path.lexists(p) and p.is_dir() != folder:
             raise InputError(f"{p} exists and is {'not ' if folder else ''}a folder; move it "
