@@ -31,9 +31,9 @@ os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 def _serial(model, table, horizon: int, depth: int) -> tuple[float, int, list[tuple]]:
     """Seconds, requested predictions and the plan of (a) run by the serial evaluator."""
-    from engine.evaluators import SerialEvaluator, run
-    from engine.search import plan
-    from models.pile import reference_pile
+    from wlplan.engine.evaluators import SerialEvaluator, run
+    from wlplan.engine.search import plan
+    from wlplan.models.pile import reference_pile
 
     ev = SerialEvaluator(model, table)
     t0 = time.perf_counter()
@@ -133,9 +133,8 @@ def _engine(job_dict, model, workers: int, out: Path) -> dict:
     import json
 
     import ray
-
-    from engine.job import parse_job
-    from engine.runner import run_job
+    from wlplan.engine.job import parse_job
+    from wlplan.engine.runner import run_job
 
     if ray.is_initialized():  # every configuration pays for starting its own Ray
         ray.shutdown()
@@ -163,10 +162,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import numpy as np
-
-    from engine.runner import load_model
-    from models.vturn_table import VTurnTable
-    from models.world_model import OracleWorldModel
+    from wlplan.engine.runner import load_model
+    from wlplan.models.vturn_table import VTurnTable
+    from wlplan.models.world_model import OracleWorldModel
 
     model = (OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
              if args.model == "oracle" else load_model("neural"))

@@ -29,16 +29,16 @@ from pathlib import Path
 # (module, attribute, label): the functions timed, by the name their callers look
 # them up under; a part nested in another is indented
 PARTS = [
-    ("models.networks", "Phi.delta", "phi (network)"),
-    ("models.networks", "Psi.encode", "psi encoder"),
-    ("models.neural", "optimal_action", "psi descent (<= 30 steps)"),
-    ("models.neural", "_write_back", "write-back + repose correction"),
-    ("models.neural", "relax", "  of which repose"),
-    ("workers.evaluation", "listup", "listup"),
-    ("models.neural", "cutout", "cutouts"),
-    ("models.vturn_table", "VTurnTable.lookup", "V-turn look-up"),
-    ("models.neural", "balance_removal", "mass balance"),
-    ("engine.evaluators", "state_hash", "state hashes (SHA-256)"),
+    ("wlplan.models.networks", "Phi.delta", "phi (network)"),
+    ("wlplan.models.networks", "Psi.encode", "psi encoder"),
+    ("wlplan.models.neural", "optimal_action", "psi descent (<= 30 steps)"),
+    ("wlplan.models.neural", "_write_back", "write-back + repose correction"),
+    ("wlplan.models.neural", "relax", "  of which repose"),
+    ("wlplan.workers.evaluation", "listup", "listup"),
+    ("wlplan.models.neural", "cutout", "cutouts"),
+    ("wlplan.models.vturn_table", "VTurnTable.lookup", "V-turn look-up"),
+    ("wlplan.models.neural", "balance_removal", "mass balance"),
+    ("wlplan.engine.evaluators", "state_hash", "state hashes (SHA-256)"),
 ]
 NETWORKS = ("phi (network)", "psi encoder", "psi descent (<= 30 steps)")
 
@@ -87,9 +87,8 @@ class _Timers:
 def _first_decision_agrees(hf, model, table, args, first) -> bool:
     """The serial evaluator's first decision for this search equals cycle 1 of ``first``."""
     import numpy as np
-
-    from engine.evaluators import SerialEvaluator, run
-    from engine.search import Settings, decide
+    from wlplan.engine.evaluators import SerialEvaluator, run
+    from wlplan.engine.search import Settings, decide
 
     dec = run(decide(hf, strategy="tree", depth=args.depth, remaining=args.horizon,
                      settings=Settings()), SerialEvaluator(model, table))
@@ -125,12 +124,11 @@ def main(argv=None) -> int:
         args.pile, args.depth, args.horizon = 0, 1, 2
 
     import torch
-
-    from engine.evaluators import BatchedEvaluator, run
-    from engine.runner import load_model
-    from engine.search import Settings, plan
-    from models.pile import reference_pile
-    from models.vturn_table import VTurnTable
+    from wlplan.engine.evaluators import BatchedEvaluator, run
+    from wlplan.engine.runner import load_model
+    from wlplan.engine.search import Settings, plan
+    from wlplan.models.pile import reference_pile
+    from wlplan.models.vturn_table import VTurnTable
 
     torch.set_num_threads(1)
     model = load_model("neural")

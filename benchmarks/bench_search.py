@@ -25,13 +25,12 @@ def main(argv=None) -> int:
 
     import numpy as np
     import torch
-
-    from engine.evaluators import BatchedEvaluator, SerialEvaluator, run
-    from engine.runner import load_model
-    from engine.search import Settings, decide
-    from models.pile import reference_pile
-    from models.vturn_table import VTurnTable
-    from models.world_model import OracleWorldModel
+    from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
+    from wlplan.engine.runner import load_model
+    from wlplan.engine.search import Settings, decide
+    from wlplan.models.pile import reference_pile
+    from wlplan.models.vturn_table import VTurnTable
+    from wlplan.models.world_model import OracleWorldModel
 
     torch.set_num_threads(1)  # one core, as the paper's per-prediction figure
     model = (OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))

@@ -32,10 +32,10 @@ def main(argv=None) -> int:
     if args.calibration:
         _calibration()
 
-    import models.repose as repose
-    from models.listup import listup
-    from models.pile import reference_pile
-    from models.simulator import simulate
+    import wlplan.models.repose as repose
+    from wlplan.models.listup import listup
+    from wlplan.models.pile import reference_pile
+    from wlplan.models.simulator import simulate
 
     if args.numpy:
         repose._relax_compiled = None
@@ -75,7 +75,7 @@ MASS_BAND_KG = (3500.0, 5200.0)
 
 def _check(results) -> tuple[bool, str]:
     """Whether what was timed is right, and the figures that say so, for the check line."""
-    from models.simulator import DEFAULT_PARAMS
+    from wlplan.models.simulator import DEFAULT_PARAMS
 
     mtw = np.array([(r.mass, r.time, r.work, r.balance, r.volume) for r in results])
     # max(0.0, nan) is 0.0, and a NaN slips through comparisons as easily: every verdict
@@ -98,10 +98,10 @@ def _check(results) -> tuple[bool, str]:
 
 def _calibration() -> None:
     """Initial action at the best listup point of each of the ten piles."""
-    from models.listup import listup
-    from models.pile import reference_pile
-    from models.scenario import load_cost
-    from models.simulator import A_LOAD_INITIAL, simulate
+    from wlplan.models.listup import listup
+    from wlplan.models.pile import reference_pile
+    from wlplan.models.scenario import load_cost
+    from wlplan.models.simulator import A_LOAD_INITIAL, simulate
 
     best = []
     for seed in range(10):

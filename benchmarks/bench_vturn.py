@@ -33,8 +33,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from models.vturn import vturn_cost  # noqa: E402
-from models.vturn_table import DEFAULT_GRID, TableGrid, VTurnTable, build_table  # noqa: E402
+from wlplan.models.vturn import vturn_cost  # noqa: E402
+from wlplan.models.vturn_table import DEFAULT_GRID, TableGrid, VTurnTable, build_table  # noqa: E402
 
 
 def _direct(task) -> tuple[float, float, float, float]:

@@ -22,7 +22,7 @@ import numpy as np
 
 
 def _candidates(n: int, piles, rng) -> tuple[list, np.ndarray]:
-    from models.listup import listup
+    from wlplan.models.listup import listup
 
     cands = [(hf, p) for hf in piles for p in listup(hf)]
     idx = np.arange(n) % len(cands)
@@ -50,9 +50,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import torch
-
-    from models.neural import NeuralWorldModel
-    from models.pile import reference_pile
+    from wlplan.models.neural import NeuralWorldModel
+    from wlplan.models.pile import reference_pile
 
     torch.set_num_threads(1)  # one core, as the paper's per-candidate figures
     repeats = 1 if args.tiny else args.repeats
@@ -119,8 +118,8 @@ def _psi_mass_error(model) -> float:
     floor computes it: mean |M_ψ - M_sim| / mean M_sim. The loadings are the data set's
     own (models.dataset.random_loadings: chained, jittered listup poses, uniform random
     actions) on piles 2,000,000 and 2,000,001, which no training run uses."""
-    from models.dataset import random_loadings
-    from models.training import relative_error
+    from wlplan.models.dataset import random_loadings
+    from wlplan.models.training import relative_error
 
     per_pile = FIDELITY_LOADINGS // 2
     rows = [x for k in range(2) for x in random_loadings(2_000_000 + k, rng_seed=7, n=per_pile)]

@@ -1,9 +1,9 @@
 """The planning engine: look-ahead search, evaluators, job graph, cache and CLI."""
 
-from engine.evaluators import BatchedEvaluator, SerialEvaluator, run
-from engine.job import Job, load_job, parse_job
-from engine.scenario import PileSource, Scenario
-from engine.search import STRATEGIES, Settings, decide, plan
+from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
+from wlplan.engine.job import Job, load_job, parse_job
+from wlplan.engine.scenario import PileSource, Scenario
+from wlplan.engine.search import STRATEGIES, Settings, decide, plan
 
 __all__ = [
     "STRATEGIES", "BatchedEvaluator", "Job", "PileSource", "Scenario", "SerialEvaluator",
@@ -13,7 +13,7 @@ __all__ = [
 
 def __getattr__(name):
     if name == "run_job":  # imports the coordinator and, through it, Ray on use
-        from engine.runner import run_job
+        from wlplan.engine.runner import run_job
 
         return run_job
     raise AttributeError(f"module 'engine' has no attribute {name!r}")

@@ -25,8 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from engine.search import Candidates, Settings
+from wlplan.engine.search import Candidates, Settings
 
 log = logging.getLogger(__name__)
 
@@ -225,7 +224,7 @@ class StateCache:
         hit = self._get("children", key)
         if hit is None:
             return None
-        from models.heightfield import Heightfield
+        from wlplan.models.heightfield import Heightfield
 
         hf = Heightfield(hit[0], like.origin, like.cell)
         base = hit[1].get("sha256")
@@ -465,8 +464,7 @@ def _check_store(path: Path) -> None:
     only. Stores written before the format attribute was checked can lack it; they are
     known by holding nothing but the cache's two groups."""
     import zarr
-
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     def refuse(what: str):
         return InputError(f"{path} is not a wlplan state cache ({what}); use another --cache")
@@ -507,7 +505,7 @@ def _check_store(path: Path) -> None:
 
 
 def _damaged(path: Path, exc: Exception):
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     return InputError(f"state cache {path} is damaged ({type(exc).__name__}: {exc}); "
                       "move it aside or use another --cache")

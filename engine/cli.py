@@ -14,21 +14,21 @@ import re
 import sys
 from pathlib import Path
 
-from models.errors import InputError
+from wlplan.models.errors import InputError
 
 # Sub-command modules, in the order ``--help`` lists them.
 _COMMANDS = (
-    "engine.commands.demo",
-    "engine.commands.simulate",
-    "engine.commands.pile",
-    "engine.commands.vturn",
-    "engine.commands.dataset",
-    "engine.commands.train",
-    "engine.commands.eval_model",
-    "engine.commands.plan",
-    "engine.commands.run",
-    "engine.commands.cache",
-    "engine.commands.report",
+    "wlplan.engine.commands.demo",
+    "wlplan.engine.commands.simulate",
+    "wlplan.engine.commands.pile",
+    "wlplan.engine.commands.vturn",
+    "wlplan.engine.commands.dataset",
+    "wlplan.engine.commands.train",
+    "wlplan.engine.commands.eval_model",
+    "wlplan.engine.commands.plan",
+    "wlplan.engine.commands.run",
+    "wlplan.engine.commands.cache",
+    "wlplan.engine.commands.report",
 )
 
 

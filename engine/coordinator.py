@@ -20,12 +20,11 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from engine.cache import StateCache, eval_key, expand_key, state_hash, unpack
-from engine.evaluators import Counters
-from engine.search import Evaluate, Expand, Settings
-from models.heightfield import Heightfield
-from workers import evaluation
+from wlplan.engine.cache import StateCache, eval_key, expand_key, state_hash, unpack
+from wlplan.engine.evaluators import Counters
+from wlplan.engine.search import Evaluate, Expand, Settings
+from wlplan.models.heightfield import Heightfield
+from wlplan.workers import evaluation
 
 log = logging.getLogger(__name__)
 
@@ -191,7 +190,7 @@ class Coordinator:
         return done
 
     def _advance(self, label, item: _Live, answer, live, done, *, first=False) -> None:
-        from models.errors import InputError
+        from wlplan.models.errors import InputError
 
         try:
             item.request = next(item.gen) if first else item.gen.send(answer)

@@ -17,12 +17,11 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-
-from engine.cache import state_hash, unpack
-from engine.search import Candidates, Evaluate, Expand
-from models.heightfield import Heightfield
-from models.world_model import WorldModel
-from workers.evaluation import candidate_poses, evaluate_states, expand_states, predict
+from wlplan.engine.cache import state_hash, unpack
+from wlplan.engine.search import Candidates, Evaluate, Expand
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.world_model import WorldModel
+from wlplan.workers.evaluation import candidate_poses, evaluate_states, expand_states, predict
 
 
 class VTurnCosts(Protocol):

@@ -5,10 +5,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from engine.search import Cycle, Plan, Settings, check_search, cycle_of, decide, resolve_settings
-from models.heightfield import Heightfield
-from models.simulator import simulate
+from wlplan.engine.search import (
+    Cycle,
+    Plan,
+    Settings,
+    check_search,
+    cycle_of,
+    decide,
+    resolve_settings,
+)
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.simulator import simulate
 
 
 @dataclass(frozen=True)

@@ -31,10 +31,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from engine.scenario import PileSource, Scenario
-from engine.search import STRATEGIES, check_search
-from models.errors import InputError
-from models.scenario import DIG_REGION, HORIZON, RECEIVER_POSE, WEIGHTS, Region
+from wlplan.engine.scenario import PileSource, Scenario
+from wlplan.engine.search import STRATEGIES, check_search
+from wlplan.models.errors import InputError
+from wlplan.models.scenario import DIG_REGION, HORIZON, RECEIVER_POSE, WEIGHTS, Region
 
 _TOP = {"name", "model", "horizon", "weights", "receiver", "region", "closed_loop", "piles",
         "strategies", "depths", "sweep", "save_piles", "plots"}

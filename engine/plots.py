@@ -6,9 +6,8 @@ import math
 from pathlib import Path
 
 import numpy as np
-
-from models.heightfield import Heightfield
-from models.scenario import Region
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.scenario import Region
 
 
 def _pyplot():

@@ -16,8 +16,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
-
-from engine.tables import table2_rows
+from wlplan.engine.tables import table2_rows
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +48,7 @@ _SUBTASKS = ("load", "vturn1", "vturn2")
 def _get(p, d: dict, key: str, check, *, at: str = "", optional: bool = False):
     """``d[key]`` if it passes ``check`` (predicate, what it must be); InputError naming the
     file and the key path otherwise. None for an absent optional key."""
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     v = d.get(key, _MISSING)
     if v is _MISSING and optional:
@@ -69,9 +68,9 @@ def _check_parts(p, d: dict, at: str, parts, optional=()) -> None:
 
 def _check_record(p, rec) -> None:
     """The structure every record the report reads must hold (SPEC §5)."""
-    from engine.search import STRATEGIES
-    from models.errors import InputError
-    from models.scenario import Region
+    from wlplan.engine.search import STRATEGIES
+    from wlplan.models.errors import InputError
+    from wlplan.models.scenario import Region
 
     if not isinstance(rec, dict):
         raise InputError(f"{p} is not a wlplan result (not a JSON object)")
@@ -115,7 +114,7 @@ def _check_record(p, rec) -> None:
 
 def load_records(folder: Path) -> list[dict]:
     """Every results.json under ``folder``, checked; InputError naming the first bad one."""
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     recs = []
     for p in sorted(Path(folder).rglob("results.json")):
@@ -284,8 +283,7 @@ def _pile_after(rec: dict, k: int, recs: list[dict] = (), kind: str = "executed"
     or None without them. For k = 0 any record of the same pile will do (they share the
     initial state)."""
     import zarr
-
-    from models.heightfield import Heightfield
+    from wlplan.models.heightfield import Heightfield
 
     p = Path(rec["_dir"]) / "piles.zarr"
     if not p.exists() and k == 0:
@@ -302,7 +300,7 @@ def _pile_after(rec: dict, k: int, recs: list[dict] = (), kind: str = "executed"
 def _overlay(rec: dict):
     """(dig region, receiver pose (x m, y m, θ rad)) the record ran with; the reference
     scenario's where an older record lacks them."""
-    from models.scenario import DIG_REGION, RECEIVER_POSE, Region
+    from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE, Region
 
     sc = rec["scenario"]
     g = sc.get("region")
@@ -316,7 +314,7 @@ def write_report(folder: Path, out: Path) -> Path:
 
     Everything is checked before anything is written; figures/*.png this run did not
     write (left by an earlier report) are removed once it has succeeded."""
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     recs, dropped = dedupe(load_records(folder))
     if not recs:
@@ -386,7 +384,7 @@ def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
 
 
 def _figs_for_pile(recs, horizon, fig) -> list[str]:
-    from engine.plots import plot_dig_sequence, plot_pile_pair, plot_subtasks
+    from wlplan.engine.plots import plot_dig_sequence, plot_pile_pair, plot_subtasks
 
     first = sorted({r["pile"] for r in recs}, key=_pile_order)[0]
     picks = [r for r in recs if r["pile"] == first and len(r["cycles"]) == horizon
@@ -494,7 +492,7 @@ def _check_run(p, run: dict, at: str = "") -> None:
 
 def _job_summaries(folder) -> list[dict]:
     """Every job.json under ``folder``, checked; InputError naming the first bad one."""
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     jobs = []
     for p in sorted(Path(folder).rglob("job.json")):

@@ -13,10 +13,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from engine.execute import Executed
-from engine.search import Plan
-from models.scenario import DUMP_TIME
+from wlplan.engine.execute import Executed
+from wlplan.engine.search import Plan
+from wlplan.models.scenario import DUMP_TIME
 
 SUBTASKS = ("load", "vturn1", "vturn2", "dump")
 PLOT_FILES = ("pile_after_5.png", "cycles.png", "dig_sequence.png")  # per search, with plots
@@ -155,7 +154,7 @@ def _replace_dir(new: Path, path: Path) -> None:
 def check_search_outputs(out: Path) -> None:
     """Refuse, before any work, an output of one search that is in the way (a folder
     where a file goes, or the reverse): nothing could replace it."""
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     out = Path(out)
     for name in ("results.json", *PLOT_FILES):
@@ -173,7 +172,7 @@ def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -
     end, results.json last (atomically); a failure on the way puts back what was
     there, so ``out`` never holds parts of two runs. Other files in ``out`` are kept.
     """
-    from engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
+    from wlplan.engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
 
     out = Path(out)
     check_search_outputs(out)

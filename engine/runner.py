@@ -9,19 +9,19 @@ import os
 import time
 from pathlib import Path
 
-from engine.cache import StateCache, state_hash
-from engine.coordinator import Coordinator, LocalBackend, RayBackend
-from engine.execute import closed_loop, replay
-from engine.job import Job
-from engine.results import (
+from wlplan.engine.cache import StateCache, state_hash
+from wlplan.engine.coordinator import Coordinator, LocalBackend, RayBackend
+from wlplan.engine.execute import closed_loop, replay
+from wlplan.engine.job import Job
+from wlplan.engine.results import (
     PLOT_FILES,
     record,
     write_heightfields,
     write_json,
     write_search_outputs,
 )
-from engine.scenario import vturn_table_for
-from engine.search import plan
+from wlplan.engine.scenario import vturn_table_for
+from wlplan.engine.search import plan
 
 log = logging.getLogger(__name__)
 
@@ -32,15 +32,14 @@ SEARCH_VERSION = "search-1"
 
 def load_model(name: str):
     """The job's world model: the shipped networks or the simulator oracle."""
-    from models.errors import InputError
-    from models.world_model import OracleWorldModel
+    from wlplan.models.errors import InputError
+    from wlplan.models.world_model import OracleWorldModel
 
     if name == "oracle":
         return OracleWorldModel()
     try:
         import torch
-
-        from models.neural import NeuralWorldModel
+        from wlplan.models.neural import NeuralWorldModel
     except ImportError:
         raise InputError("the neural world model is not installed; use model = 'oracle'") from None
     # Small batched nets run fastest on one thread (measured 0.33 vs 2.4+ ms per candidate on
@@ -70,7 +69,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         spec.scenario.check(piles[key])
     cores = os.cpu_count() or 1
     if address is None and workers is not None and workers > cores:
-        from models.errors import InputError
+        from wlplan.models.errors import InputError
 
         # Each worker takes a core; more would only contend, and Ray would start
         # that many worker processes at once (99 of them brought this box to a halt).
@@ -78,7 +77,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
                          "(each worker takes one; use --address for a cluster)")
     _check_outputs(out, job, own_cache=cache_path is None)
     if address is not None and workers != 0:
-        from workers.pool import check_reachable
+        from wlplan.workers.pool import check_reachable
 
         # before the V-turn table, which a non-default receiver builds into OUT/
         check_reachable(address)
@@ -99,7 +98,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     if workers == 0:
         backend, pool = LocalBackend(model, vturn), None
     else:  # before anything is written: an unreachable cluster leaves no trace
-        from workers.pool import WorkerPool
+        from wlplan.workers.pool import WorkerPool
 
         pool = WorkerPool(model, vturn, workers=workers, address=address)
         backend = RayBackend(pool)
@@ -164,7 +163,7 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
         summary["failed"] = dict(coord.failed)
     write_json(out / "job.json", summary)
     if coord.failed:
-        from models.errors import InputError
+        from wlplan.models.errors import InputError
 
         first, why = next(iter(coord.failed.items()))
         raise InputError(f"{len(coord.failed)} of {len(job.searches)} search(es) stopped, "
@@ -177,8 +176,8 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
 def _check_outputs(out: Path, job: Job, *, own_cache: bool) -> None:
     """Refuse, before any work, an output in OUT that nothing could replace: a file
     where a folder goes or the reverse (found only after hours of compute otherwise)."""
-    from engine.results import check_search_outputs
-    from models.errors import InputError
+    from wlplan.engine.results import check_search_outputs
+    from wlplan.models.errors import InputError
 
     for name, folder in (("job.json", False), ("cache.zarr", True), ("vturn_cache", True)):
         if name == "cache.zarr" and not own_cache:

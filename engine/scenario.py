@@ -7,12 +7,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-
-from engine.search import Settings
-from models.errors import InputError
-from models.heightfield import Heightfield, check_pose
-from models.listup import EDGE_HEIGHT
-from models.scenario import (
+from wlplan.engine.search import Settings
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield, check_pose
+from wlplan.models.listup import EDGE_HEIGHT
+from wlplan.models.scenario import (
     DIG_REGION,
     HORIZON,
     NORMALISATION,
@@ -42,7 +41,7 @@ class PileSource:
 
     def load(self) -> Heightfield:
         """The heightfield; InputError naming the problem for a bad file."""
-        from models.pile import reference_pile
+        from wlplan.models.pile import reference_pile
 
         if self.path is None:
             return reference_pile(self.seed)
@@ -198,7 +197,7 @@ def vturn_table_for(scenario: Scenario, cache_dir: Path, *, progress: bool = Tru
     A scenario other than the reference one gets its own table under ``cache_dir``
     (keyed by its parameter hash), so the shipped table is never overwritten.
     """
-    from models.vturn_table import VTurnTable
+    from wlplan.models.vturn_table import VTurnTable
 
     own = _own_table(scenario, cache_dir)
     if own is None:
@@ -216,8 +215,8 @@ def vturn_table_path(scenario: Scenario, cache_dir: Path) -> Path | None:
 
 def _own_table(scenario: Scenario, cache_dir: Path):
     """(path, grid) of the table this scenario needs under ``cache_dir``, or None."""
-    from models.vturn import DEFAULT_PARAMS
-    from models.vturn_table import DEFAULT_GRID, TableGrid, table_hash
+    from wlplan.models.vturn import DEFAULT_PARAMS
+    from wlplan.models.vturn_table import DEFAULT_GRID, TableGrid, table_hash
 
     if scenario.receiver == tuple(RECEIVER_POSE) and scenario.region == DIG_REGION:
         return None

@@ -19,10 +19,16 @@ from collections.abc import Generator
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from models.errors import InputError
-from models.heightfield import Heightfield
-from models.scenario import DIG_REGION, DUMP_TIME, NORMALISATION, WEIGHTS, Normalisation, Region
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.scenario import (
+    DIG_REGION,
+    DUMP_TIME,
+    NORMALISATION,
+    WEIGHTS,
+    Normalisation,
+    Region,
+)
 
 STRATEGIES = ("nominal", "max-loading", "greedy", "tree")
 # A reference pile holds ≈ 164 m³, ≈ 55 full buckets: a horizon beyond this bound cannot
@@ -263,7 +269,7 @@ def resolve_settings(strategy: str, settings: Settings, nominal_pile: Heightfiel
     if strategy != "nominal" or settings.fixed_action is not None:
         return settings
     if nominal_pile is None:
-        from models.pile import reference_pile
+        from wlplan.models.pile import reference_pile
 
         nominal_pile = reference_pile(None)
     free = Settings(settings.weights, settings.norm, settings.region, None)

@@ -46,9 +46,8 @@ def _quadratic_features(d: np.ndarray) -> np.ndarray:
 def _pose(job: tuple) -> dict:
     """Executed costs for one (pile, pose): a₀, each fit's recommendation, per radius."""
     from scipy.optimize import minimize
-
-    from models.scenario import load_cost
-    from models.simulator import A_LOAD_INITIAL, simulate
+    from wlplan.models.scenario import load_cost
+    from wlplan.models.simulator import A_LOAD_INITIAL, simulate
 
     i, hf, pose, n_samples, seed = job
     a0 = np.asarray(A_LOAD_INITIAL, dtype=float)
@@ -84,8 +83,7 @@ def _pose(job: tuple) -> dict:
 
 def main(argv=None) -> int:
     from tqdm import tqdm
-
-    from engine.commands.eval_model import _fresh
+    from wlplan.engine.commands.eval_model import _fresh
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--poses", type=int, default=300)

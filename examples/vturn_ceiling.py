@@ -38,10 +38,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from wlplan.models import vturn as V  # noqa: E402
+from wlplan.models.scenario import RECEIVER_POSE  # noqa: E402
+from wlplan.models.vturn_table import DEFAULT_GRID, TableGrid  # noqa: E402
+
 from benchmarks.bench_vturn import random_queries  # noqa: E402  (the benchmark's poses)
-from models import vturn as V  # noqa: E402
-from models.scenario import RECEIVER_POSE  # noqa: E402
-from models.vturn_table import DEFAULT_GRID, TableGrid  # noqa: E402
 
 # (scan along the box's reverse axis, across it, over the sector's headings; Powell starts)
 SEARCHES = {"shipped": (5, 5, 1, 1), "thorough": (15, 15, 5, 8)}

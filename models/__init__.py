@@ -1,13 +1,13 @@
 """Soil, geometry, the reference simulator, world models and V-turns (no Ray, no search)."""
 
-from models.errors import InputError
-from models.heightfield import Heightfield
-from models.listup import listup
-from models.pile import reference_pile
-from models.scenario import DIG_REGION, RECEIVER_POSE, Normalisation, Region, load_cost
-from models.simulator import A_LOAD_INITIAL, LoadingResult, simulate
-from models.window import PHI_WINDOW, PSI_WINDOW, cutout, replace
-from models.world_model import LoadPrediction, OracleWorldModel, WorldModel
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.listup import listup
+from wlplan.models.pile import reference_pile
+from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE, Normalisation, Region, load_cost
+from wlplan.models.simulator import A_LOAD_INITIAL, LoadingResult, simulate
+from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout, replace
+from wlplan.models.world_model import LoadPrediction, OracleWorldModel, WorldModel
 
 __all__ = [
     "A_LOAD_INITIAL", "DIG_REGION", "PHI_WINDOW", "PSI_WINDOW", "RECEIVER_POSE",
@@ -20,15 +20,15 @@ __all__ = [
 def __getattr__(name):
     # PyTorch and SciPy's optimisers are heavy imports: load them on first use only.
     if name == "NeuralWorldModel":
-        from models.neural import NeuralWorldModel
+        from wlplan.models.neural import NeuralWorldModel
 
         return NeuralWorldModel
     if name == "VTurnTable":
-        from models.vturn_table import VTurnTable
+        from wlplan.models.vturn_table import VTurnTable
 
         return VTurnTable
     if name == "vturn_cost":
-        from models.vturn import vturn_cost
+        from wlplan.models.vturn import vturn_cost
 
         return vturn_cost
     raise AttributeError(f"module 'models' has no attribute {name!r}")

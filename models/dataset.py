@@ -20,12 +20,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from models.errors import InputError
-from models.listup import listup
-from models.pile import reference_pile
-from models.simulator import simulate
-from models.window import PHI_WINDOW, PSI_WINDOW, cutout
+from wlplan.models.errors import InputError
+from wlplan.models.listup import listup
+from wlplan.models.pile import reference_pile
+from wlplan.models.simulator import simulate
+from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout
 
 LOADINGS_PER_PILE = 31  # samples per episode: piles changed by 0–30 earlier loadings
 FIRST_TRAIN_PILE = 100  # training piles are seeds 100, 101, ...; 0–9 stay unseen

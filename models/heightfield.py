@@ -5,8 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-
-from models.errors import InputError
+from wlplan.models.errors import InputError
 
 # A gravel pile for a wheel loader is a few metres high; far above this a file holds
 # something else (millimetres, or garbage), and the physics would run on nonsense.

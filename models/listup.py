@@ -7,9 +7,8 @@ import math
 import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-
-from models.heightfield import Heightfield
-from models.scenario import DIG_REGION, Region
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.scenario import DIG_REGION, Region
 
 EDGE_HEIGHT = 0.05  # m; the pile edge is the toe contour where soil first exceeds 5 cm
 EDGE_SMOOTHING = 1.0  # m, Gaussian σ along the edge for the heading (≈ 0.4 bucket widths)

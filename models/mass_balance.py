@@ -11,8 +11,7 @@ functions on arrays; the neural world model applies it in ``expand``.
 from __future__ import annotations
 
 import numpy as np
-
-from models.errors import InputError
+from wlplan.models.errors import InputError
 
 SCALE_BOUNDS = (0.5, 2.0)  # a larger correction means φ and ψ disagree on the dig itself
 

@@ -18,16 +18,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.heightfield import Heightfield
-from models.machine import SOIL_DENSITY
-from models.mass_balance import balance_removal
-from models.optimal_action import ETA, optimal_action, psi_cost_grad
-from models.repose import relax
-from models.scenario import NORMALISATION, WEIGHTS, Normalisation
-from models.training import CONFIG_FILE, PHI_FILE, PSI_FILE, load_networks
-from models.window import PHI_WINDOW, PSI_WINDOW, cutout, footprint, replace
-from models.world_model import LoadPrediction, check_batch
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.machine import SOIL_DENSITY
+from wlplan.models.mass_balance import balance_removal
+from wlplan.models.optimal_action import ETA, optimal_action, psi_cost_grad
+from wlplan.models.repose import relax
+from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation
+from wlplan.models.training import CONFIG_FILE, PHI_FILE, PSI_FILE, load_networks
+from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout, footprint, replace
+from wlplan.models.world_model import LoadPrediction, check_batch
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights
 REPOSE_MARGIN = 0.5  # m around the Φ window that the repose correction may change

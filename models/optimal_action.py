@@ -22,9 +22,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-
-from models.scenario import NORMALISATION, WEIGHTS, Normalisation
-from models.simulator import A_LOAD_INITIAL
+from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation
+from wlplan.models.simulator import A_LOAD_INITIAL
 
 ETA = 0.1  # step length η of Eq. (11), a-units per unit of wᵀP gradient (docs/world-model.md)
 MAX_ITER = 30  # paper §4.1.1

@@ -5,11 +5,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from models.errors import InputError
-from models.heightfield import CELL, Heightfield
-from models.repose import relax
-from models.scenario import MAP_X, MAP_Y
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import CELL, Heightfield
+from wlplan.models.repose import relax
+from wlplan.models.scenario import MAP_X, MAP_Y
 
 # Pile body: a trapezoidal prism with its long axis along x and its front face
 # toward -y (SPEC §2). The toe rectangle extends beyond the dig region on both

@@ -14,8 +14,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from models.machine import REPOSE_ANGLE_DEG
+from wlplan.models.machine import REPOSE_ANGLE_DEG
 
 _SQRT2 = math.sqrt(2.0)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from models.errors import InputError
+from wlplan.models.errors import InputError
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,10 @@ from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
-
-from models import machine as mc
-from models.errors import InputError
-from models.heightfield import Heightfield, check_pose
-from models.repose import relax
+from wlplan.models import machine as mc
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield, check_pose
+from wlplan.models.repose import relax
 
 A_LOAD_INITIAL = (1.0, 0.0, 0.5, 0.5)  # paper §4.1.1: thrust deep, little or no lift
 

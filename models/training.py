@@ -22,12 +22,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-
-from models.errors import InputError
-from models.machine import SOIL_DENSITY
-from models.mass_balance import balance_removal
-from models.networks import Phi, PhiConfig, Psi, PsiConfig, config_dict, n_params
-from models.window import PHI_WINDOW
+from wlplan.models.errors import InputError
+from wlplan.models.machine import SOIL_DENSITY
+from wlplan.models.mass_balance import balance_removal
+from wlplan.models.networks import Phi, PhiConfig, Psi, PsiConfig, config_dict, n_params
+from wlplan.models.window import PHI_WINDOW
 
 CONFIG_FILE = "world_model.json"
 PHI_FILE, PSI_FILE = "phi.pt", "psi.pt"
@@ -179,7 +178,7 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
     The report is CONFIG_FILE's ``report``; the output path and the wall-clock
     seconds of each fit go to LOG_FILE only.
     """
-    from models.dataset import load
+    from wlplan.models.dataset import load
 
     check_out(cfg.out)
     torch.manual_seed(cfg.seed)

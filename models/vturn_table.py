@@ -38,10 +38,9 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
-
-from models.errors import InputError
-from models.scenario import DIG_REGION, RECEIVER_POSE
-from models.vturn import (
+from wlplan.models.errors import InputError
+from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE
+from wlplan.models.vturn import (
     DEFAULT_PARAMS,
     VTurnParams,
     leg_time_work,

@@ -23,8 +23,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-
-from models.heightfield import Heightfield, check_pose
+from wlplan.models.heightfield import Heightfield, check_pose
 
 
 @dataclass(frozen=True)

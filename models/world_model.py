@@ -16,11 +16,16 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-
-from models.errors import InputError
-from models.heightfield import Heightfield
-from models.scenario import NORMALISATION, WEIGHTS, Normalisation, load_cost
-from models.simulator import A_LOAD_INITIAL, DEFAULT_PARAMS, SimParams, check_action, simulate
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation, load_cost
+from wlplan.models.simulator import (
+    A_LOAD_INITIAL,
+    DEFAULT_PARAMS,
+    SimParams,
+    check_action,
+    simulate,
+)
 
 
 @dataclass(frozen=True)

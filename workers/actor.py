@@ -13,8 +13,7 @@ import os
 import time
 
 import ray
-
-from workers import evaluation
+from wlplan.workers import evaluation
 
 # Fault tolerance: a dead actor is restarted (without limit) and its in-flight
 # calls are retried, so a killed worker costs time, never results.

@@ -10,9 +10,8 @@ V-turn t1 s w1 J t2 s w2 J (4).
 from __future__ import annotations
 
 import numpy as np
-
-from models.heightfield import Heightfield
-from models.listup import listup
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.listup import listup
 
 ROW = 14  # floats per packed candidate row
 

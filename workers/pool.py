@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from models.errors import InputError
+from wlplan.models.errors import InputError
 
 
 def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
@@ -163,8 +163,7 @@ class WorkerPool:
     def __init__(self, model, vturn, *, workers: int | None = None, address: str | None = None):
         init_ray(address=address, workers=workers)
         import ray
-
-        from workers.actor import EvaluationWorker
+        from wlplan.workers.actor import EvaluationWorker
 
         cpus = int(ray.cluster_resources().get("CPU", 1))
         n = workers or max(1, cpus)

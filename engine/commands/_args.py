@@ -36,7 +36,7 @@ def check_out_dir(path, option: str = "--out", *, shown=None) -> None:
     import tempfile
     from pathlib import Path
 
-    from models.errors import InputError
+    from wlplan.models.errors import InputError
 
     if isinstance(path, str) and not path:
         # Path("") is the current folder, which an empty value (an unset variable) never meant

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from models.heightfield import Heightfield
+from wlplan.models.heightfield import Heightfield
 
 
 def add_pile_args(parser) -> None:
@@ -26,8 +26,8 @@ def add_pile_args(parser) -> None:
 
 def pile_source_from_args(args):
     """The :class:`engine.scenario.PileSource` the user asked for."""
-    from engine.scenario import PileSource
-    from models.errors import InputError
+    from wlplan.engine.scenario import PileSource
+    from wlplan.models.errors import InputError
 
     zarr_only = [f for f, v in (("--array", args.array), ("--index", args.index))
                  if v is not None]

@@ -18,8 +18,8 @@ def run(args) -> int:
     import json
     import math
 
-    from engine.cache import CACHE_FORMAT, disk_usage, prune, unindexed_segments
-    from models.errors import InputError
+    from wlplan.engine.cache import CACHE_FORMAT, disk_usage, prune, unindexed_segments
+    from wlplan.models.errors import InputError
 
     meta = args.path / "zarr.json"
     try:

@@ -24,8 +24,8 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from models.dataset import DatasetSpec, generate
-    from models.errors import InputError
+    from wlplan.models.dataset import DatasetSpec, generate
+    from wlplan.models.errors import InputError
 
     if args.out.suffix != ".zarr":
         raise InputError(f"--out must end in .zarr, got {args.out}")

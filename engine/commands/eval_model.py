@@ -37,9 +37,8 @@ def run(args) -> int:
     from functools import partial
 
     from tqdm import tqdm
-
-    from models.errors import InputError
-    from models.neural import NeuralWorldModel
+    from wlplan.models.errors import InputError
+    from wlplan.models.neural import NeuralWorldModel
 
     for name, value, low in (("--samples", args.samples, 1), ("--per-pile", args.per_pile, 1),
                              ("--rollout", args.rollout, 0), ("--seed", args.seed, 0)):
@@ -83,9 +82,8 @@ def _fresh(n: int, seed: int, per_pile: int, *, bar=None):
 
     ``bar``: a tqdm-like wrapper for the loop over piles (progress), or None."""
     import numpy as np
-
-    from models.dataset import FIELDS, random_loadings
-    from models.window import PHI_WINDOW, PSI_WINDOW, cutout
+    from wlplan.models.dataset import FIELDS, random_loadings
+    from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout
 
     d = {k: [] for k in FIELDS}
     states = []
@@ -107,11 +105,10 @@ def _fresh(n: int, seed: int, per_pile: int, *, bar=None):
 def _test_split(data: Path, weights) -> dict:
     """Samples of data on the test piles recorded in the weights' training report."""
     import numpy as np
-
-    from models.dataset import load
-    from models.errors import InputError
-    from models.neural import WEIGHTS_DIR
-    from models.training import CONFIG_FILE, read_config
+    from wlplan.models.dataset import load
+    from wlplan.models.errors import InputError
+    from wlplan.models.neural import WEIGHTS_DIR
+    from wlplan.models.training import CONFIG_FILE, read_config
 
     folder = Path(weights or WEIGHTS_DIR)
     cfg = read_config(folder)
@@ -127,7 +124,7 @@ def _test_split(data: Path, weights) -> dict:
 
 
 def _accuracy(model, samples) -> dict:
-    from models.training import accuracy
+    from wlplan.models.training import accuracy
 
     return accuracy(model.phi, model.psi, samples)
 
@@ -135,9 +132,8 @@ def _accuracy(model, samples) -> dict:
 def _action_check(model, states, *, bar=None) -> dict:
     """Executed wᵀP_load of the optimised action vs the initial guess, same (pile, pose)."""
     import numpy as np
-
-    from models.scenario import load_cost
-    from models.simulator import A_LOAD_INITIAL, simulate
+    from wlplan.models.scenario import load_cost
+    from wlplan.models.simulator import A_LOAD_INITIAL, simulate
 
     piles, poses = [s[0] for s in states], np.array([s[1] for s in states])
     plan = model.plan_loads(piles, poses)
@@ -178,12 +174,11 @@ def rollout(model, pile_seed: int, *, steps: int, rng_seed: int, bar=None) -> di
     import math
 
     import numpy as np
-
-    from models.listup import listup
-    from models.machine import REPOSE_ANGLE_DEG
-    from models.pile import reference_pile
-    from models.repose import max_slope
-    from models.simulator import simulate
+    from wlplan.models.listup import listup
+    from wlplan.models.machine import REPOSE_ANGLE_DEG
+    from wlplan.models.pile import reference_pile
+    from wlplan.models.repose import max_slope
+    from wlplan.models.simulator import simulate
 
     rng = np.random.default_rng([rng_seed, pile_seed])
     h0 = reference_pile(pile_seed)

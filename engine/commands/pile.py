@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from engine.commands._piles import add_pile_args, pile_from_args
+from wlplan.engine.commands._piles import add_pile_args, pile_from_args
 
 
 def register(sub) -> None:
@@ -19,11 +19,11 @@ def run(args) -> int:
     import os
     import secrets
 
-    from engine.commands._args import check_out_dir
-    from engine.plots import plot_pile
-    from models.errors import InputError
-    from models.listup import listup
-    from models.scenario import DIG_REGION, RECEIVER_POSE
+    from wlplan.engine.commands._args import check_out_dir
+    from wlplan.engine.plots import plot_pile
+    from wlplan.models.errors import InputError
+    from wlplan.models.listup import listup
+    from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE
 
     if args.out.suffix.lower() != ".png":
         raise InputError(f"--out must name a .png file, got {args.out}")

@@ -6,8 +6,8 @@ import json
 import math
 from pathlib import Path
 
-from engine.commands._args import finite_float
-from engine.commands._piles import add_pile_args, pile_source_from_args
+from wlplan.engine.commands._args import finite_float
+from wlplan.engine.commands._piles import add_pile_args, pile_source_from_args
 
 
 def register(sub) -> None:
@@ -44,16 +44,15 @@ def run(args) -> int:
     import time
 
     from tqdm import tqdm
-
-    from engine.commands._args import check_out_dir
-    from engine.evaluators import BatchedEvaluator, SerialEvaluator
-    from engine.evaluators import run as drive
-    from engine.execute import closed_loop, replay
-    from engine.results import check_search_outputs, record, write_search_outputs
-    from engine.runner import load_model
-    from engine.scenario import Scenario, vturn_table_for, vturn_table_path
-    from engine.search import check_search, plan
-    from models.scenario import Region
+    from wlplan.engine.commands._args import check_out_dir
+    from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator
+    from wlplan.engine.evaluators import run as drive
+    from wlplan.engine.execute import closed_loop, replay
+    from wlplan.engine.results import check_search_outputs, record, write_search_outputs
+    from wlplan.engine.runner import load_model
+    from wlplan.engine.scenario import Scenario, vturn_table_for, vturn_table_path
+    from wlplan.engine.search import check_search, plan
+    from wlplan.models.scenario import Region
 
     depth = args.depth if args.depth is not None else (4 if args.strategy == "tree" else 1)
     check_search(args.strategy, depth, args.cycles)

@@ -13,9 +13,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from engine.commands._args import check_out_dir
-    from engine.report import write_report
-    from models.errors import InputError
+    from wlplan.engine.commands._args import check_out_dir
+    from wlplan.engine.report import write_report
+    from wlplan.models.errors import InputError
 
     if not args.results.is_dir():
         raise InputError(f"results folder not found: {args.results}")

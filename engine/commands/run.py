@@ -29,11 +29,11 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from engine.commands._args import check_out_dir
-    from engine.job import load_job
-    from engine.runner import run_job
-    from engine.tables import print_job_summary
-    from models.errors import InputError
+    from wlplan.engine.commands._args import check_out_dir
+    from wlplan.engine.job import load_job
+    from wlplan.engine.runner import run_job
+    from wlplan.engine.tables import print_job_summary
+    from wlplan.models.errors import InputError
 
     if args.workers is not None and args.workers < 0:
         raise InputError(f"--workers must be >= 0, got {args.workers}")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import json
 import math
 
-from engine.commands._args import finite_float, pose_from_args
-from engine.commands._piles import add_pile_args, pile_from_args
+from wlplan.engine.commands._args import finite_float, pose_from_args
+from wlplan.engine.commands._piles import add_pile_args, pile_from_args
 
 
 def register(sub) -> None:
@@ -31,10 +31,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from models.errors import InputError
-    from models.listup import listup
-    from models.scenario import load_cost
-    from models.simulator import check_action, simulate
+    from wlplan.models.errors import InputError
+    from wlplan.models.listup import listup
+    from wlplan.models.scenario import load_cost
+    from wlplan.models.simulator import check_action, simulate
 
     hf = pile_from_args(args)
     a = check_action(args.action)

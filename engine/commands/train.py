@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from engine.commands._args import finite_float
+from wlplan.engine.commands._args import finite_float
 
 
 def register(sub) -> None:
@@ -26,9 +26,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from engine.commands._args import check_out_dir
-    from models.errors import InputError
-    from models.training import TrainConfig, check_out, train
+    from wlplan.engine.commands._args import check_out_dir
+    from wlplan.models.errors import InputError
+    from wlplan.models.training import TrainConfig, check_out, train
 
     if not args.data.exists():
         raise InputError(f"dataset not found: {args.data}")

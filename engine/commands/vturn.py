@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from engine.commands._args import finite_float, pose_from_args
+from wlplan.engine.commands._args import finite_float, pose_from_args
 
 
 def register(subparsers) -> None:
@@ -27,9 +27,9 @@ def register(subparsers) -> None:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    from models.errors import InputError
-    from models.vturn import vturn_cost
-    from models.vturn_table import VTurnTable
+    from wlplan.models.errors import InputError
+    from wlplan.models.vturn import vturn_cost
+    from wlplan.models.vturn_table import VTurnTable
 
     if args.mass < 0:
         raise InputError(f"--mass must be >= 0 tonnes, got {args.mass}")
@@ -55,8 +55,8 @@ def _check_plot(plot: str) -> None:
     """Refuse, before any work, a --plot that cannot be written as given."""
     from pathlib import Path
 
-    from engine.commands._args import check_out_dir
-    from models.errors import InputError
+    from wlplan.engine.commands._args import check_out_dir
+    from wlplan.models.errors import InputError
 
     path = Path(plot)
     if path.name.lower() == ".png":
@@ -120,8 +120,7 @@ def _plot(direct, out: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-
-    from models.vturn import leg_profile
+    from wlplan.models.vturn import leg_profile
 
     det = direct.details
     fig = plt.figure(figsize=(11, 8))

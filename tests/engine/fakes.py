@@ -8,9 +8,8 @@ the best order of digs matters and Eq. (Q) can be checked by hand.
 from __future__ import annotations
 
 import numpy as np
-
-from models.heightfield import Heightfield
-from models.world_model import LoadPrediction
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.world_model import LoadPrediction
 
 K = 5  # candidates
 

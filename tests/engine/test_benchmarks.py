@@ -56,10 +56,9 @@ def test_action_headroom_executes_what_it_reports():
     import importlib.util
 
     import numpy as np
-
-    from engine.commands.eval_model import _fresh
-    from models.scenario import load_cost
-    from models.simulator import A_LOAD_INITIAL, simulate
+    from wlplan.engine.commands.eval_model import _fresh
+    from wlplan.models.scenario import load_cost
+    from wlplan.models.simulator import A_LOAD_INITIAL, simulate
 
     spec = importlib.util.spec_from_file_location("headroom", ROOT / "examples" /
                                                   "action_headroom.py")
@@ -106,8 +105,7 @@ def test_vturn_ceiling_shipped_search_is_the_direct_model():
     """Its "shipped" search and leg integration give the direct model's numbers bit for bit,
     so the ceiling it reports is against the model the table is built from."""
     import numpy as np
-
-    from models.vturn import vturn_cost, vturn_paths_branches
+    from wlplan.models.vturn import vturn_cost, vturn_paths_branches
 
     mod = _example("vturn_ceiling")
     pose = np.array([-3.0, 2.0, np.radians(70.0)])

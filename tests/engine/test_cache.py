@@ -1,10 +1,9 @@
 import numpy as np
-
-from engine.cache import StateCache, eval_key, expand_key, pack, prune, state_hash, unpack
-from engine.search import Candidates, Settings
-from models.listup import listup
-from models.pile import reference_pile
-from models.simulator import A_LOAD_INITIAL, simulate
+from wlplan.engine.cache import StateCache, eval_key, expand_key, pack, prune, state_hash, unpack
+from wlplan.engine.search import Candidates, Settings
+from wlplan.models.listup import listup
+from wlplan.models.pile import reference_pile
+from wlplan.models.simulator import A_LOAD_INITIAL, simulate
 
 
 def test_transposed_digs_far_apart_reach_the_same_state():
@@ -52,8 +51,8 @@ def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
     """A state's key and its stored checksum come from one SHA-256 pass (engine.cache
     ._hash_state): both must equal what separate passes give, so stores written
     before stay readable and a state read from disk keeps its key."""
-    from engine.cache import _digest
-    from models.heightfield import Heightfield
+    from wlplan.engine.cache import _digest
+    from wlplan.models.heightfield import Heightfield
 
     hf = reference_pile(2)
     fresh = Heightfield(np.array(hf.z), hf.origin, hf.cell)  # nothing remembered yet
@@ -110,8 +109,8 @@ def test_an_append_after_a_torn_index_line_is_kept(tmp_path):
 def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
     """A segment no index line points to (a killed run's) is garbage: prune takes it
     before any entry, and `wlplan cache` names it."""
-    from engine.cache import unindexed_segments
-    from engine.cli import main
+    from wlplan.engine.cache import unindexed_segments
+    from wlplan.engine.cli import main
 
     a = StateCache(tmp_path / "c.zarr")
     a.put_eval("a" * 64, _cands(1.0))
@@ -133,7 +132,7 @@ def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
     first few are named, every one is counted (and recomputed by the caller)."""
     import logging
 
-    from engine.cache import _CORRUPT_LOGGED
+    from wlplan.engine.cache import _CORRUPT_LOGGED
 
     a = StateCache(tmp_path / "c.zarr")
     for i in range(_CORRUPT_LOGGED + 4):
@@ -143,7 +142,7 @@ def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
         if f.is_file():
             f.write_bytes(b"garbage")
     fresh = StateCache(tmp_path / "c.zarr")
-    with caplog.at_level(logging.WARNING, logger="engine.cache"):
+    with caplog.at_level(logging.WARNING, logger="wlplan.engine.cache"):
         assert all(fresh.get_eval(f"{i:064x}") is None for i in range(_CORRUPT_LOGGED + 4))
     assert fresh.stats.corrupt == _CORRUPT_LOGGED + 4
     lines = [r for r in caplog.records if "is corrupt" in r.getMessage()]

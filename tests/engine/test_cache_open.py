@@ -7,11 +7,10 @@ import warnings
 
 import numpy as np
 import pytest
-
-from engine.cache import CACHE_FORMAT, StateCache, pack
-from engine.search import Candidates
-from models.errors import InputError
-from models.pile import reference_pile
+from wlplan.engine.cache import CACHE_FORMAT, StateCache, pack
+from wlplan.engine.search import Candidates
+from wlplan.models.errors import InputError
+from wlplan.models.pile import reference_pile
 
 
 def _cands(v):
@@ -100,7 +99,7 @@ def test_a_folder_that_is_not_a_cache_is_refused_byte_identical(make, tmp_path):
 
 def test_run_with_a_results_folder_as_cache_is_one_line_and_writes_nothing(tmp_path, capsys,
                                                                            monkeypatch):
-    from engine.cli import main
+    from wlplan.engine.cli import main
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
@@ -135,12 +134,12 @@ def test_absent_or_empty_folders_become_caches_and_old_stores_stay_readable(tmp_
 
 
 def test_binary_junk_in_the_index_is_skipped_and_counted_once(tmp_path, caplog, capsys):
-    from engine.cli import main
+    from wlplan.engine.cli import main
 
     store = _store(tmp_path / "c.zarr")
     with open(store / "index.jsonl", "ab") as f:
         f.write(b"\xff\xfe garbage\n\x80\x81\nnot json\n")
-    with caplog.at_level(logging.WARNING, logger="engine.cache"):
+    with caplog.at_level(logging.WARNING, logger="wlplan.engine.cache"):
         c = StateCache(store)
     assert np.array_equal(pack(c.get_eval("a" * 64)), pack(_cands(1.0)))
     assert c.get_child("b" * 64, reference_pile(0)) is not None
@@ -153,7 +152,7 @@ def test_binary_junk_in_the_index_is_skipped_and_counted_once(tmp_path, caplog, 
 
 
 def test_run_fresh_over_a_store_with_binary_junk_in_its_index(tmp_path, monkeypatch):
-    from engine.cli import main
+    from wlplan.engine.cli import main
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')

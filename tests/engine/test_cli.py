@@ -10,7 +10,7 @@ import pytest
 def wlplan(*args, cwd=None):
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
     return subprocess.run(
-        [sys.executable, "-m", "engine.cli", *args], capture_output=True, text=True, env=env,
+        [sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True, text=True, env=env,
         cwd=cwd, timeout=300,
     )
 
@@ -28,8 +28,8 @@ def test_simulate_prints_a_table():
     """The table shows the simulator's own answer for that pose and action."""
     import math
 
-    from models.pile import reference_pile
-    from models.simulator import simulate
+    from wlplan.models.pile import reference_pile
+    from wlplan.models.simulator import simulate
 
     r = wlplan("simulate", "--dig", "0", "1.2", "90", "--action", "0.5", "0.5", "0.5", "0.5")
     assert r.returncode == 0, r.stderr

@@ -5,9 +5,8 @@ import argparse
 from pathlib import Path
 
 import pytest
-
-from engine.cli import _os_error, build_parser, main
-from models.errors import InputError
+from wlplan.engine.cli import _os_error, build_parser, main
+from wlplan.models.errors import InputError
 
 
 @pytest.mark.parametrize("argv, option", [
@@ -31,7 +30,7 @@ def test_an_empty_path_is_refused_and_nothing_is_written(argv, option, tmp_path,
 
 
 def test_paths_still_parse_as_paths_and_check_out_dir_refuses_an_empty_string(tmp_path):
-    from engine.commands._args import check_out_dir
+    from wlplan.engine.commands._args import check_out_dir
 
     assert build_parser().parse_args(["cache", "."]).path == Path(".")
     assert build_parser().parse_args(["run", "j.toml", "--out", "o"]).out == Path("o")

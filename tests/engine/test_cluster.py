@@ -22,11 +22,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-
-from engine.cli import build_parser
-from engine.job import load_job, parse_job
-from engine.runner import run_job
-from models.world_model import OracleWorldModel
+from wlplan.engine.cli import build_parser
+from wlplan.engine.job import load_job, parse_job
+from wlplan.engine.runner import run_job
+from wlplan.models.world_model import OracleWorldModel
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "cluster" / "local_cluster.py"
@@ -144,7 +143,8 @@ def test_cli_joins_the_script_cluster_and_the_script_stops_cleanly(tmp_path):
         (tmp_path / "job.toml").write_text(
             'model = "oracle"\nhorizon = 1\nsave_piles = false\n'
             '[[sweep]]\npiles = [0]\nstrategies = ["greedy"]\n')
-        r = subprocess.run([sys.executable, "-m", "engine.cli", "run", "job.toml", "--out", "out",
+        r = subprocess.run([sys.executable, "-m", "wlplan.engine.cli", "run", "job.toml",
+                            "--out", "out",
                             "--address", address, "--workers", "2", "--quiet"], cwd=tmp_path,
                            capture_output=True, text=True, env=env, timeout=180)
         assert r.returncode == 0, r.stderr

@@ -8,16 +8,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from engine import coordinator as coord_mod
-from engine.cache import StateCache
-from engine.evaluators import SerialEvaluator, run
-from engine.job import parse_job
-from engine.runner import run_job
-from engine.search import plan
-from models.pile import reference_pile
-from models.vturn_table import VTurnTable
-from models.world_model import OracleWorldModel
+from wlplan.engine import coordinator as coord_mod
+from wlplan.engine.cache import StateCache
+from wlplan.engine.evaluators import SerialEvaluator, run
+from wlplan.engine.job import parse_job
+from wlplan.engine.runner import run_job
+from wlplan.engine.search import plan
+from wlplan.models.pile import reference_pile
+from wlplan.models.vturn_table import VTurnTable
+from wlplan.models.world_model import OracleWorldModel
 
 # The simulator as world model, with two candidate actions: exact and cheap (~16 ms/prediction).
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5], [0.4, 0.5, 0.5, 0.0]]))
@@ -45,7 +44,7 @@ def serial(table):
 
 @pytest.fixture(scope="module")
 def ray_two_cpus():
-    from workers.pool import init_ray
+    from wlplan.workers.pool import init_ray
 
     init_ray(workers=2)
     yield
@@ -189,8 +188,7 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
 
 def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table, ray_two_cpus):
     import ray
-
-    from workers.pool import WorkerPool
+    from wlplan.workers.pool import WorkerPool
 
     pool = WorkerPool(MODEL, table, workers=2)
     pid_before = pool.info()[0]["pid"]
@@ -238,7 +236,7 @@ def test_memory_cache_is_bounded_and_gives_back_exact_states():
 def wlplan(*args, cwd, **extra_env):
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
                **extra_env)
-    return subprocess.run([sys.executable, "-m", "engine.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=300)
 
 
@@ -443,7 +441,7 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
         'strategies = ["greedy", "tree"]\ndepths = [4]\n')
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
     # Not --quiet: the progress bar on stderr says when cycles are being computed.
-    proc = subprocess.Popen([sys.executable, "-m", "engine.cli", "run", "job.toml", "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "wlplan.engine.cli", "run", "job.toml", "--out",
                              "out", "--workers", "1"], cwd=tmp_path, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     err_chunks: list[bytes] = []

@@ -1,9 +1,8 @@
 from pathlib import Path
 
 import pytest
-
-from engine.job import load_job, parse_job
-from models.errors import InputError
+from wlplan.engine.job import load_job, parse_job
+from wlplan.models.errors import InputError
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 

@@ -10,16 +10,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import zarr
-
-from engine import results
-from engine.results import PLOT_FILES, write_heightfields, write_json, write_search_outputs
-from models.errors import InputError
-from models.heightfield import Heightfield
+from wlplan.engine import results
+from wlplan.engine.results import PLOT_FILES, write_heightfields, write_json, write_search_outputs
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield
 
 
 def wlplan(*args, cwd=None):
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "engine.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=300)
 
 
@@ -37,7 +36,7 @@ def _snapshot(folder: Path) -> dict:
 @pytest.fixture
 def fake_plots(monkeypatch):
     """The three plot functions write their name (no matplotlib); ``fail`` makes one raise."""
-    import engine.plots
+    from wlplan.engine import plots
 
     state = {"fail": None, "tag": b"old"}
 
@@ -50,7 +49,7 @@ def fake_plots(monkeypatch):
         return draw
 
     for name in ("plot_pile", "plot_subtasks", "plot_dig_sequence"):
-        monkeypatch.setattr(engine.plots, name, fake(name))
+        monkeypatch.setattr(plots, name, fake(name))
     return state
 
 
@@ -78,7 +77,7 @@ def test_stale_staging_folders_of_a_killed_write_are_removed(tmp_path, fake_plot
     import os
     import time
 
-    from engine.results import STALE_S
+    from wlplan.engine.results import STALE_S
 
     old, fresh = tmp_path / ".staging-dead.tmp", tmp_path / ".staging-live.tmp"
     aside = tmp_path / ".piles.zarr.old-dead"
@@ -158,7 +157,7 @@ def test_write_heightfields_keeps_the_old_store_if_the_swap_fails(tmp_path, monk
 
 
 def _store(tmp_path, name="h.zarr"):
-    from models.pile import reference_pile
+    from wlplan.models.pile import reference_pile
 
     z = reference_pile(0).z.astype(np.float32)
     path = tmp_path / name
@@ -172,7 +171,7 @@ def _chunks(path):
 
 
 def test_a_store_with_a_damaged_chunk_is_refused(tmp_path):
-    from engine.scenario import PileSource
+    from wlplan.engine.scenario import PileSource
 
     path = _store(tmp_path)
     assert PileSource(seed=None, path=str(path)).load().z.shape == (180, 320)
@@ -201,7 +200,7 @@ def test_a_damaged_store_is_one_line_in_every_command(tmp_path):
 
 
 def test_a_missing_array_is_named_with_the_arrays_there(tmp_path):
-    from engine.scenario import PileSource
+    from wlplan.engine.scenario import PileSource
 
     g = zarr.open_group(str(tmp_path / "g.zarr"), mode="w")
     g.create_array("h", shape=(180, 320), dtype="float32")[...] = 0.0
@@ -215,7 +214,7 @@ def test_a_missing_array_is_named_with_the_arrays_there(tmp_path):
 
 
 def test_huge_weights_are_refused_in_the_scenario():
-    from engine.scenario import MAX_WEIGHT, Scenario
+    from wlplan.engine.scenario import MAX_WEIGHT, Scenario
 
     with pytest.raises(InputError, match=r"weights must be 3 numbers in \[0, 1e\+06\]"):
         Scenario(weights=(1e308, 1e308, 1e308))
@@ -256,15 +255,15 @@ def test_bad_outputs_and_arguments_are_one_line_exit_2(tmp_path, args, message):
 
 
 def test_an_oserror_on_an_output_says_cannot_write(tmp_path, monkeypatch, capsys):
-    import engine.plots
-    from engine.cli import main
+    from wlplan.engine import plots
+    from wlplan.engine.cli import main
 
     out = tmp_path / "p.png"
 
     def full(hf, path, **kw):
         raise FileNotFoundError(2, "No such file or directory", str(path))
 
-    monkeypatch.setattr(engine.plots, "plot_pile", full)
+    monkeypatch.setattr(plots, "plot_pile", full)
     assert main(["pile", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     # the temp file beside the PNG counts as the output; it was "file not found" before

@@ -1,11 +1,10 @@
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from models.listup import listup
-from models.pile import reference_pile
-from models.simulator import A_LOAD_INITIAL, simulate
-from workers.evaluation import apply_patch, diff_patch
+from wlplan.models.listup import listup
+from wlplan.models.pile import reference_pile
+from wlplan.models.simulator import A_LOAD_INITIAL, simulate
+from wlplan.workers.evaluation import apply_patch, diff_patch
 
 
 @settings(max_examples=60, deadline=None)

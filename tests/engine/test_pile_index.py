@@ -7,14 +7,13 @@ import sys
 
 import numpy as np
 import pytest
-
-from engine.job import parse_job
-from engine.results import write_heightfields
-from engine.scenario import PileSource, Scenario
-from models.errors import InputError
-from models.listup import listup
-from models.pile import reference_pile
-from models.simulator import simulate
+from wlplan.engine.job import parse_job
+from wlplan.engine.results import write_heightfields
+from wlplan.engine.scenario import PileSource, Scenario
+from wlplan.models.errors import InputError
+from wlplan.models.listup import listup
+from wlplan.models.pile import reference_pile
+from wlplan.models.simulator import simulate
 
 
 @pytest.fixture(scope="module")
@@ -88,7 +87,7 @@ def test_job_file_pile_index(piles):
 
 def _wlplan(*args):
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "engine.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
                           text=True, env=env, timeout=300)
 
 
@@ -97,7 +96,7 @@ def test_cli_simulates_from_a_pile_of_a_plan(piles):
     r = _wlplan("simulate", "--pile", str(path), "--array", "predicted", "--index", "1",
                 "--candidate", "0", "--json")
     assert r.returncode == 0, r.stderr
-    from models.heightfield import Heightfield
+    from wlplan.models.heightfield import Heightfield
 
     hf = Heightfield(z[1], reference_pile(0).origin, reference_pile(0).cell)
     want = simulate(hf, listup(hf)[0], (1.0, 0.0, 0.5, 0.5))

@@ -10,7 +10,7 @@ import zarr
 
 def wlplan(*args, cwd=None):
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "engine.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
                           text=True, env=env, cwd=cwd, timeout=600)
 
 

@@ -3,12 +3,11 @@ import re
 
 import numpy as np
 import pytest
-
-from engine import coordinator as coord_mod
-from engine.job import parse_job
-from engine.report import write_report
-from engine.runner import run_job
-from models.world_model import OracleWorldModel
+from wlplan.engine import coordinator as coord_mod
+from wlplan.engine.job import parse_job
+from wlplan.engine.report import write_report
+from wlplan.engine.runner import run_job
+from wlplan.models.world_model import OracleWorldModel
 
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
 

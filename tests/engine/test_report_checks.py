@@ -8,16 +8,15 @@ import shutil
 import matplotlib.figure
 import numpy as np
 import pytest
-
-from engine import report as report_mod
-from engine.cli import main
-from engine.job import parse_job
-from engine.report import write_report
-from engine.runner import run_job
-from engine.tables import table2_rows
-from models.errors import InputError
-from models.scenario import DIG_REGION, RECEIVER_POSE, Region
-from models.world_model import OracleWorldModel
+from wlplan.engine import report as report_mod
+from wlplan.engine.cli import main
+from wlplan.engine.job import parse_job
+from wlplan.engine.report import write_report
+from wlplan.engine.runner import run_job
+from wlplan.engine.tables import table2_rows
+from wlplan.models.errors import InputError
+from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE, Region
+from wlplan.models.world_model import OracleWorldModel
 
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
 GREEDY = "seed-0/N2/greedy-d1/results.json"
@@ -170,15 +169,15 @@ def test_an_error_building_the_report_names_the_folder(copy, tmp_path, monkeypat
 
 
 def _calls(monkeypatch, name):
-    import engine.plots
+    from wlplan.engine import plots
 
-    calls, real = [], getattr(engine.plots, name)
+    calls, real = [], getattr(plots, name)
 
     def spy(*args, **kw):
         calls.append((args, kw))
         return real(*args, **kw)
 
-    monkeypatch.setattr(engine.plots, name, spy)
+    monkeypatch.setattr(plots, name, spy)
     return calls
 
 
@@ -265,8 +264,8 @@ def _figures(monkeypatch):
 
 
 def test_figure_readability(study, tmp_path, monkeypatch):
-    from engine.plots import _label_spots, plot_dig_sequence, plot_subtasks
-    from models.heightfield import Heightfield
+    from wlplan.engine.plots import _label_spots, plot_dig_sequence, plot_subtasks
+    from wlplan.models.heightfield import Heightfield
 
     figs = _figures(monkeypatch)
     rec = json.loads((study / GREEDY).read_text())

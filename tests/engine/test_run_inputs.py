@@ -5,13 +5,12 @@ import json
 
 import numpy as np
 import pytest
-
-from engine.job import parse_job
-from engine.runner import run_job
-from engine.search import MAX_HORIZON, check_search
-from models.errors import InputError
-from models.pile import reference_pile
-from models.world_model import OracleWorldModel
+from wlplan.engine.job import parse_job
+from wlplan.engine.runner import run_job
+from wlplan.engine.search import MAX_HORIZON, check_search
+from wlplan.models.errors import InputError
+from wlplan.models.pile import reference_pile
+from wlplan.models.world_model import OracleWorldModel
 
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
 TINY = {"model": "oracle", "horizon": 1, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
+from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
+from wlplan.engine.search import Settings, first_argmin, plan
+from wlplan.models.errors import InputError
 
-from engine.evaluators import BatchedEvaluator, SerialEvaluator, run
-from engine.search import Settings, first_argmin, plan
-from models.errors import InputError
 from tests.engine.fakes import FakeModel, FakeVTurn, K, candidates, empty_pile
 
 S = Settings()
@@ -48,12 +48,12 @@ def test_tree_follows_eq_q(seed, depth):
     slow = SerialEvaluator(model, FakeVTurn(), candidates=candidates)
 
     def ev(h):
-        from engine.search import Evaluate
+        from wlplan.engine.search import Evaluate
 
         return slow.evaluate(Evaluate((h,), S))[0]
 
     def ex(h, p, a):
-        from engine.search import Expand
+        from wlplan.engine.search import Expand
 
         return slow.expand(Expand((h,), p[None], a[None]))[0]
 
@@ -68,7 +68,7 @@ def test_tree_follows_eq_q(seed, depth):
 def _total(model, result):
     """Sum of one-step greedy costs along the plan: what the plan achieves in the fake."""
     ev = evaluator(model)
-    from engine.search import Evaluate
+    from wlplan.engine.search import Evaluate
 
     total = 0.0
     for state, c in zip(result.states, result.cycles, strict=False):
@@ -158,7 +158,7 @@ def test_candidate_costs_by_hand():
     """The strategies' one-step costs (paper §4.4) for one candidate, written out with the
     paper's characteristic values M0 = 64.4 t / 15, T0 = 694 s / 15, W0 = 15.5 MJ / 15
     and the 5 s dump, independently of Candidates.performance."""
-    from engine.search import Candidates
+    from wlplan.engine.search import Candidates
 
     c = Candidates(poses=np.zeros((2, 3)), a_load=np.zeros((2, 4)),
                    load=np.array([[4000.0, 10.0, 1.0e6], [10.0, 8.0, 0.5e6]]),

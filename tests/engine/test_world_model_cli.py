@@ -11,7 +11,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)
 def wlplan(*args, cwd=None):
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
     return subprocess.run(
-        [sys.executable, "-m", "engine.cli", *args], capture_output=True, text=True, env=env,
+        [sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True, text=True, env=env,
         cwd=cwd or ROOT, timeout=300,
     )
 
@@ -102,7 +102,7 @@ def test_eval_model_shows_progress_unless_quiet():
 
 def test_eval_model_json_has_no_nan():
     """A mean over no changed cells is NaN; --json writes null there (strict JSON)."""
-    from engine.commands.eval_model import _nan_to_none
+    from wlplan.engine.commands.eval_model import _nan_to_none
 
     got = _nan_to_none({"a": float("nan"), "b": [1.0, float("nan")], "c": {"d": 2}})
     assert json.dumps(got, allow_nan=False) == '{"a": null, "b": [1.0, null], "c": {"d": 2}}'

@@ -5,10 +5,9 @@ import shutil
 
 import numpy as np
 import pytest
-
-import models.dataset as dataset
-from models.dataset import DatasetSpec, generate, load
-from models.errors import InputError
+import wlplan.models.dataset as dataset
+from wlplan.models.dataset import DatasetSpec, generate, load
+from wlplan.models.errors import InputError
 
 SPEC = DatasetSpec(samples=6, seed=0, per_pile=2)  # 3 piles, one 2-row chunk each
 

@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-
-from models.errors import InputError
-from models.heightfield import Heightfield, check_pose
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield, check_pose
 
 
 def test_valid_heightfield_is_float32_and_read_only():
@@ -45,7 +44,7 @@ def test_pose_off_the_map_is_refused():
 def test_cli_headings_wrap_exactly():
     import math
 
-    from engine.commands._args import pose_from_args
+    from wlplan.engine.commands._args import pose_from_args
 
     assert pose_from_args(0, 1, 450)[2] == pytest.approx(math.pi / 2, abs=1e-15)
     assert pose_from_args(0, 1, -270)[2] == pytest.approx(math.pi / 2, abs=1e-15)

@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-
-from models.errors import InputError
-from models.mass_balance import SCALE_BOUNDS, balance_removal
+from wlplan.models.errors import InputError
+from wlplan.models.mass_balance import SCALE_BOUNDS, balance_removal
 
 CELL = 0.1
 

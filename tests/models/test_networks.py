@@ -1,6 +1,5 @@
 import torch
-
-from models.networks import Phi, Psi, n_params
+from wlplan.models.networks import Phi, Psi, n_params
 
 
 def test_phi_maps_window_and_action_to_window():

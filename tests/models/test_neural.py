@@ -3,15 +3,14 @@ import math
 import numpy as np
 import pytest
 import torch
-
-from models.dataset import DatasetSpec, generate, load, sample_episode
-from models.errors import InputError
-from models.listup import listup
-from models.neural import NeuralWorldModel
-from models.pile import reference_pile
-from models.repose import max_slope
-from models.training import TrainConfig, accuracy, split_by_pile, train
-from models.world_model import WorldModel
+from wlplan.models.dataset import DatasetSpec, generate, load, sample_episode
+from wlplan.models.errors import InputError
+from wlplan.models.listup import listup
+from wlplan.models.neural import NeuralWorldModel
+from wlplan.models.pile import reference_pile
+from wlplan.models.repose import max_slope
+from wlplan.models.training import TrainConfig, accuracy, split_by_pile, train
+from wlplan.models.world_model import WorldModel
 
 TAN_REPOSE = math.tan(math.radians(32.0))
 
@@ -56,8 +55,8 @@ def test_expand_stays_at_repose_and_changes_only_near_the_dig(model, pile):
 
 def test_expand_removes_the_soil_psi_loads(model, pile):
     # Φ–ψ mass balance: the window loses ψ's M / ρ (up to the bounded rescale)
-    from models.machine import SOIL_DENSITY
-    from models.window import PHI_WINDOW, cutout
+    from wlplan.models.machine import SOIL_DENSITY
+    from wlplan.models.window import PHI_WINDOW, cutout
 
     poses = listup(pile)[:6]
     a = np.tile([0.6, 0.3, 0.5, 0.7], (len(poses), 1))

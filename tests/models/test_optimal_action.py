@@ -3,11 +3,10 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
-
-from models.networks import Psi
-from models.optimal_action import MAX_ITER, load_cost_torch, optimal_action
-from models.scenario import NORMALISATION as NORM
-from models.scenario import load_cost
+from wlplan.models.networks import Psi
+from wlplan.models.optimal_action import MAX_ITER, load_cost_torch, optimal_action
+from wlplan.models.scenario import NORMALISATION as NORM
+from wlplan.models.scenario import load_cost
 
 
 @pytest.fixture(scope="module")
@@ -81,8 +80,8 @@ def test_never_worse_than_the_start(psi):
 
 @pytest.mark.parametrize("weights", [(2.0, 1.0, 1.0), (2.0, 1.0, 4.0), (2.0, 4.0, 1.0)])
 def test_written_out_gradient_is_autograd_bit_for_bit(weights):
-    from models.neural import NeuralWorldModel
-    from models.optimal_action import autograd_cost_grad, psi_cost_grad
+    from wlplan.models.neural import NeuralWorldModel
+    from wlplan.models.optimal_action import autograd_cost_grad, psi_cost_grad
 
     psi = NeuralWorldModel.load().psi
     rng = np.random.default_rng(7)
@@ -108,7 +107,7 @@ def test_written_out_gradient_is_autograd_bit_for_bit(weights):
 
 
 def test_written_out_gradient_refuses_another_head():
-    from models.optimal_action import psi_cost_grad
+    from wlplan.models.optimal_action import psi_cost_grad
 
     psi = Psi()
     psi.mlp = torch.nn.Sequential(torch.nn.Linear(68, 3), torch.nn.Tanh(), torch.nn.Linear(3, 3))

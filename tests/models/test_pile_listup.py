@@ -1,11 +1,10 @@
 import numpy as np
 import pytest
-
-from models.heightfield import Heightfield
-from models.listup import listup
-from models.pile import PILE_HEIGHT, reference_pile
-from models.repose import max_slope
-from models.scenario import DIG_REGION
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.listup import listup
+from wlplan.models.pile import PILE_HEIGHT, reference_pile
+from wlplan.models.repose import max_slope
+from wlplan.models.scenario import DIG_REGION
 
 
 @pytest.mark.parametrize("seed", [0, 3, 9])

@@ -4,17 +4,16 @@ import math
 
 import numpy as np
 import pytest
+import wlplan.models.repose as repose
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-import models.repose as repose
-from models.errors import InputError
-from models.heightfield import Heightfield
-from models.listup import listup
-from models.pile import reference_pile
-from models.repose import max_slope, relax, relax_numpy
-from models.scenario import load_cost
-from models.simulator import A_LOAD_INITIAL, simulate
+from wlplan.models.errors import InputError
+from wlplan.models.heightfield import Heightfield
+from wlplan.models.listup import listup
+from wlplan.models.pile import reference_pile
+from wlplan.models.repose import max_slope, relax, relax_numpy
+from wlplan.models.scenario import load_cost
+from wlplan.models.simulator import A_LOAD_INITIAL, simulate
 
 TAN_REPOSE = math.tan(math.radians(32.0))
 
@@ -80,7 +79,7 @@ def test_initial_action_thrusts_deep_without_lift():
     r = simulate(pile(0), listup(pile(0))[6], A_LOAD_INITIAL, trace=True)
     z_edge = r.trace["z"]
     # Any rise of the edge comes from the curl alone (bucket radius 1.2 m): no boom lift.
-    from models.simulator import DEFAULT_PARAMS as P
+    from wlplan.models.simulator import DEFAULT_PARAMS as P
 
     a0 = math.radians(P.edge_angle0_deg)
     curl_rise = P.radius * (np.sin(a0 + r.trace["phi"]) - math.sin(a0))

@@ -6,13 +6,12 @@ import shutil
 
 import pytest
 import torch
-
-import models.training as training
-from engine.cli import main
-from models.dataset import DatasetSpec, generate
-from models.errors import InputError
-from models.neural import NeuralWorldModel
-from models.training import TrainConfig, load_networks, save, train
+import wlplan.models.training as training
+from wlplan.engine.cli import main
+from wlplan.models.dataset import DatasetSpec, generate
+from wlplan.models.errors import InputError
+from wlplan.models.neural import NeuralWorldModel
+from wlplan.models.training import TrainConfig, load_networks, save, train
 
 SHIPPED_IDENTITY = "neural-31f7988633310693"
 
@@ -178,7 +177,7 @@ def test_malformed_weights_are_an_input_error(weights, tmp_path, how):
 
 
 def test_eval_model_test_split_reads_the_config_safely(data, weights, tmp_path):
-    from engine.commands.eval_model import _test_split
+    from wlplan.engine.commands.eval_model import _test_split
 
     folder = tmp_path / "w"
     shutil.copytree(weights, folder)

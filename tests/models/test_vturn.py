@@ -9,9 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline
 from scipy.optimize import minimize
-
-from models.errors import InputError
-from models.vturn import (
+from wlplan.models.errors import InputError
+from wlplan.models.vturn import (
     _KNOTS,
     DEFAULT_PARAMS,
     _box_frame,

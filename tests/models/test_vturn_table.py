@@ -12,11 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from models.errors import InputError
-from models.scenario import RECEIVER_POSE
-from models.vturn import DEFAULT_PARAMS, vturn_cost
-from models.vturn_table import (
+from wlplan.models.errors import InputError
+from wlplan.models.scenario import RECEIVER_POSE
+from wlplan.models.vturn import DEFAULT_PARAMS, vturn_cost
+from wlplan.models.vturn_table import (
     DEFAULT_GRID,
     DEFAULT_PATH,
     StaleTableError,
@@ -39,7 +38,7 @@ def tiny(tmp_path_factory):
 
 
 def test_tiny_table_reopens_without_rebuilding(tiny, monkeypatch):
-    import models.vturn_table as vt
+    import wlplan.models.vturn_table as vt
 
     path, table = tiny
 
@@ -250,7 +249,7 @@ def test_shipped_table_matches_direct_model_on_random_poses():
 
 def _wlplan(*args):
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "MPLBACKEND": "Agg"}
-    return subprocess.run([sys.executable, "-m", "engine.cli", "vturn", *args], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", "vturn", *args], cwd=ROOT,
                           capture_output=True, text=True, env=env, timeout=120)
 
 

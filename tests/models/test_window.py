@@ -1,9 +1,8 @@
 import numpy as np
 import pytest
-
-from models.listup import listup
-from models.pile import reference_pile
-from models.window import PHI_WINDOW, PSI_WINDOW, cutout, replace
+from wlplan.models.listup import listup
+from wlplan.models.pile import reference_pile
+from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout, replace
 
 
 @pytest.fixture(scope="module")
@@ -58,8 +57,7 @@ def test_replace_refuses_bad_windows(pile):
 def _replace_on_the_whole_map(hf, pose, window, spec=PHI_WINDOW):
     """The reference: the change resampled onto every cell of the map."""
     import cv2
-
-    from models.window import _local_to_pixel
+    from wlplan.models.window import _local_to_pixel
 
     delta_local = window - cutout(hf, pose, spec)
     m = cv2.invertAffineTransform(_local_to_pixel(hf, pose, spec))
@@ -75,7 +73,7 @@ def _replace_on_the_whole_map(hf, pose, window, spec=PHI_WINDOW):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_replace_on_the_footprint_equals_the_whole_map(seed):
-    from models.window import footprint
+    from wlplan.models.window import footprint
 
     hf = reference_pile(seed)
     rng = np.random.default_rng(seed)
