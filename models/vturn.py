@@ -31,8 +31,10 @@ the lowest objective is the V-turn.
 
 Time and work come from integrating ``M_tot dv/dt = f − μ_r M_tot g``
 (paper Eq. acc_model, with ``C_r = μ_r M_tot g``) along each leg from rest to
-rest. Everything here is a pure function of arrays and floats; the look-up
-table over dig poses lives in :mod:`models.vturn_table`.
+rest; the work is what the engine spends on that traction through the torque
+converter and gearbox (:mod:`models.driveline`). Everything here is a pure
+function of arrays and floats; the look-up table over dig poses lives in
+:mod:`models.vturn_table`.
 """
 
 from __future__ import annotations
@@ -44,14 +46,15 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.interpolate import BSpline
-
-from models import machine
-from models.errors import InputError
-from models.scenario import RECEIVER_POSE
+from wlplan.models import driveline, machine
+from wlplan.models.driveline import engine_power, max_force
+from wlplan.models.errors import InputError
+from wlplan.models.jit import jit
+from wlplan.models.scenario import RECEIVER_POSE
 
 # Bumped whenever the model's maths changes in a way no parameter captures, so
 # a table built by older code is recognised as stale (see models.vturn_table).
-MODEL_VERSION = "vturn-2"  # 2: per-sector branches, smooth box map
+MODEL_VERSION = "vturn-3"  # 3: work drawn from the engine through the driveline
 
 # Constant deceleration of the braking phase into every stop (paper: "a constant
 # brake force"; it gives no value). 1.5 m/s² ≈ 0.15 g is a firm but routine
@@ -98,7 +101,11 @@ class VTurnParams:
     throttle_rate: float = machine.THROTTLE_RATE  # 1/s, max throttle increase rate
     throttle_tau: float = 0.5  # s, speed-controller time constant (assumption)
     mass_vehicle: float = machine.MASS_VEHICLE  # kg
-    wheel_power: float = machine.WHEEL_POWER  # W, engine power × drive efficiency
+    engine_power: float = machine.ENGINE_POWER  # W, rated engine power
+    v_couple: float = driveline.V_COUPLE_TRAVEL  # m/s, converter speed ratio 1 (2nd gear)
+    stall_ratio: float = driveline.STALL_RATIO  # -, converter stall torque ratio
+    coupling: float = driveline.COUPLING  # -, converter coupling point
+    gear_eff: float = driveline.GEAR_EFF  # -, gearbox, axles and final drives
     traction_max: float = machine.TRACTION_MAX  # N, adhesion-limited tractive effort
     rolling_coeff: float = machine.ROLLING_COEFF  # -, μ_r
     g: float = machine.G  # m/s²
@@ -114,7 +121,8 @@ class VTurnParams:
                 raise InputError(f"V-turn parameter {name} must be finite, got {value}")
         positive = (
             "mag_dump mag_dig mag_v1 mag_v2 box_offset box_side dt v_cruise v_approach "
-            "throttle_rate throttle_tau mass_vehicle wheel_power traction_max g brake_decel "
+            "throttle_rate throttle_tau mass_vehicle engine_power v_couple stall_ratio coupling "
+            "gear_eff traction_max g brake_decel "
             "xtol ftol n_objective n_length maxfev sectors"
         ).split()
         bad = [n for n in positive if not getattr(self, n) > 0]
@@ -155,9 +163,9 @@ class VTurnCost(NamedTuple):
     """Direct-model result for one dig pose: seconds and joules, and the paths."""
 
     t1: float  # s, V-turn-1 duration
-    w1: float  # J, V-turn-1 positive traction work
+    w1: float  # J, V-turn-1 engine work for traction (through the driveline)
     t2: float  # s, V-turn-2 duration
-    w2: float  # J, V-turn-2 positive traction work
+    w2: float  # J, V-turn-2 engine work for traction (through the driveline)
     details: VTurnDetails
 
 
@@ -178,7 +186,7 @@ class LegProfile:
     v: np.ndarray  # [K] m/s, speed (>= 0; direction is the leg's gear)
     f: np.ndarray  # [K] N, traction force (negative while braking)
     time: float  # s, leg duration
-    work: float  # J, ∫ max(0, f) v dt
+    work: float  # J, ∫ P_in(f, v) dt, the engine work the tractive force draws
 
 
 # --- splines ---------------------------------------------------------------------------
@@ -422,18 +430,22 @@ def _leg_loop(length: float, mass: float, approach: bool, p: VTurnParams, record
     """Integrate M dv/dt = f − μ_r M g over one leg from rest to rest (Eq. acc_model).
 
     The throttle u ∈ [0, 1] scales the available traction
-    f_max(v) = min(traction limit, wheel power / v); a proportional speed
+    f_max(v) = min(traction limit, what the engine drives through the converter
+    at v, models.driveline.max_force); a proportional speed
     controller asks for the throttle that reaches the target speed in
     throttle_tau, and u may rise by at most throttle_rate per second. When
     the remaining distance equals the stopping distance v²/(2 a_b), the leg
     ends with one constant deceleration that lands exactly at rest on the
-    stop, so the time has no 10 ms quantisation.
+    stop, so the time has no 10 ms quantisation. The work is the engine work
+    the traction draws through the converter and gearbox (models.driveline),
+    not the work at the wheels: the converter's slip is most of a V-turn's cost.
     Returns (time s, work J, samples [K, 4] of t, s, v, f or None).
     """
     m_tot = p.mass_vehicle + mass
     c_r = p.rolling_coeff * m_tot * p.g
     args = (length, m_tot, c_r, approach, p.v_cruise, p.v_approach, p.approach_len,
-            p.traction_max, p.wheel_power, p.throttle_tau, p.throttle_rate, p.dt, p.brake_decel)
+            p.traction_max, p.engine_power, p.v_couple, p.stall_ratio, p.coupling, p.gear_eff,
+            p.throttle_tau, p.throttle_rate, p.dt, p.brake_decel)
     t, s, v, work, steps = _leg_kernel(*args, np.empty((0, 4)))
     rows = None
     if record:  # a second, identical run fills the samples
@@ -493,16 +505,7 @@ def path_time_work(path: VTurnPath, mass: float, *, approach_end: bool,
 # Numba the same functions run as Python: the same maths, far slower.
 
 
-def _jit(fn):
-    """fn compiled by Numba (cached on disk) where Numba is installed, else fn itself."""
-    try:
-        import numba
-    except ImportError:  # pragma: no cover - numba is a dependency
-        return fn
-    return numba.njit(cache=True)(fn)
-
-
-@_jit
+@jit
 def _objective(coef, prm, u0, u1, u2):
     """Eq. (curve energy and distance) plus the cone penalty at search coordinates u.
 
@@ -547,14 +550,14 @@ def _objective(coef, prm, u0, u1, u2):
     return total / (coef.shape[0] // 2) + prm[17] * violation
 
 
-@_jit
+@jit
 def _along(coef, prm, p0, d, alpha):
     """The objective at p0 + alpha·d (the line function of Powell's line searches)."""
     return _objective(coef, prm, p0[0] + alpha * d[0], p0[1] + alpha * d[1],
                       p0[2] + alpha * d[2])
 
 
-@_jit
+@jit
 def _line_search(coef, prm, p0, d, tol):
     """(alpha, f, evaluations): SciPy's bracket + Brent line minimisation along d from p0.
 
@@ -672,7 +675,7 @@ def _line_search(coef, prm, p0, d, tol):
     return x, fx, n
 
 
-@_jit
+@jit
 def _powell(coef, prm, x0, xtol, ftol, maxfev):
     """(x [3], f, evaluations): SciPy's modified Powell method (``_minimize_powell``).
 
@@ -723,7 +726,7 @@ def _powell(coef, prm, x0, xtol, ftol, maxfev):
     return x, fval, nfev
 
 
-@_jit
+@jit
 def _sector_minima(coef, prm, base, sectors, scan_a, scan_b, xtol, ftol, maxfev):
     """[sectors, 5]: (objective, a m, b m, φ rad, evaluations) of each sector's switch-back.
 
@@ -755,9 +758,9 @@ def _sector_minima(coef, prm, base, sectors, scan_a, scan_b, xtol, ftol, maxfev)
     return out
 
 
-@_jit
+@jit
 def _leg_kernel(length, m_tot, c_r, approach, v_cruise, v_approach, approach_len, f_trac,
-                power, tau, rate, dt, a_b, rows):
+                power, v_c, mu0, nu_c, eta_g, tau, rate, dt, a_b, rows):
     """Integrate one leg up to the start of braking; fills rows [K, 4] when it has K > 0.
 
     Returns (t, s, v, work, steps). See _leg_loop for the model.
@@ -769,14 +772,14 @@ def _leg_kernel(length, m_tot, c_r, approach, v_cruise, v_approach, approach_len
         if v > 0.0 and v * v >= 2.0 * a_b * d_rem:
             return t, s, v, work, steps
         v_t = v_approach if approach and d_rem <= approach_len else v_cruise
-        f_max = min(f_trac, power / max(v, 1e-6))
+        f_max = min(f_trac, max_force(v, power, v_c, mu0, nu_c, eta_g))
         u_star = min(max((m_tot * (v_t - v) / tau + c_r) / f_max, 0.0), 1.0)
         u = min(u_star, u + rate * dt)
         f = u * f_max
         v_new = max(v + (f - c_r) / m_tot * dt, 0.0)  # static friction holds a machine at rest
         v_mid = 0.5 * (v + v_new)
         s += v_mid * dt
-        work += f * v_mid * dt
+        work += engine_power(f, v_mid, v_c, mu0, nu_c, eta_g) * dt
         v, t = v_new, t + dt
         steps += 1
         if rows.shape[0] > steps:

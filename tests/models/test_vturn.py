@@ -1,3 +1,4 @@
+
 """V-turn model (paper §4.2): spline conditions, switch-back boxes, dynamics sanity."""
 
 import dataclasses
@@ -9,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import BSpline
 from scipy.optimize import minimize
+from wlplan.models.driveline import engine_power
 from wlplan.models.errors import InputError
 from wlplan.models.vturn import (
     _KNOTS,
@@ -135,10 +137,24 @@ def test_leg_physics_invariants(length, mass, approach):
     assert (prof.time, prof.work) == leg_time_work(length, mass, approach=approach)
 
 
-def test_traction_respects_traction_and_power_limits():
+def test_traction_respects_traction_and_engine_power_limits():
     prof = leg_profile(20.0, 5000.0)
     assert prof.f.max() <= P.traction_max + 1e-6
-    assert (prof.f * prof.v).max() <= P.wheel_power * (1 + 1e-6)
+    drive = (P.v_couple, P.stall_ratio, P.coupling, P.gear_eff)
+    # f is set from the speed at the start of each 10 ms step: allow that step's change
+    drawn = [engine_power(f, v, *drive) for f, v in zip(prof.f, prof.v, strict=True)]
+    assert max(drawn) <= P.engine_power * 1.02
+    # the converter never delivers more than the engine gives: wheel power <= engine power
+    assert (prof.f * prof.v).max() <= P.engine_power * P.gear_eff * 1.02
+
+
+def test_vturn_work_is_the_engine_work_through_the_driveline():
+    """Issue 17: a typical cycle's two V-turns draw 0.5–0.7 MJ (paper ≈ 0.62 MJ)."""
+    c = vturn_cost((1.0, 1.2, math.radians(90.0)), mass=4000.0)
+    assert 0.5e6 <= c.w1 + c.w2 <= 0.7e6
+    prof = leg_profile(20.0, 4000.0)
+    wheel = float(np.sum(np.maximum(prof.f[1:], 0.0) * prof.v[1:] * np.diff(prof.t)))
+    assert 1.2 * wheel <= prof.work <= 3.0 * wheel  # the converter's slip, not a free lunch
 
 
 @pytest.mark.parametrize("kwargs, match", [
