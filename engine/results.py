@@ -16,6 +16,7 @@ import numpy as np
 from wlplan.engine.execute import Executed
 from wlplan.engine.search import Plan
 from wlplan.models.scenario import DUMP_TIME
+from wlplan.models.simulator import SIM_VERSION
 
 SUBTASKS = ("load", "vturn1", "vturn2", "dump")
 PLOT_FILES = ("pile_after_5.png", "cycles.png", "dig_sequence.png")  # per search, with plots
@@ -70,6 +71,7 @@ def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan
 
     return {
         "scenario": scenario.as_dict(),
+        "simulator": SIM_VERSION,  # the executed M, T, W come from this simulator
         "pile": scenario.pile.label(),
         "seed": scenario.pile.seed if scenario.pile.path is None else None,
         "strategy": strategy,

@@ -22,6 +22,7 @@ from wlplan.engine.results import (
 )
 from wlplan.engine.scenario import vturn_table_for
 from wlplan.engine.search import plan
+from wlplan.models.simulator import SIM_VERSION
 
 log = logging.getLogger(__name__)
 
@@ -202,7 +203,7 @@ def search_key(spec, hf, model_id: str, vturn_id: str, *, plots: bool) -> str:
     what = {"version": SEARCH_VERSION, "label": spec.label, "scenario": spec.scenario.as_dict(),
             "pile_state": state_hash(hf), "strategy": spec.strategy, "depth": spec.depth,
             "closed_loop": spec.closed_loop, "save_piles": spec.save_piles, "plots": plots,
-            "model": model_id, "vturn": vturn_id}
+            "model": model_id, "vturn": vturn_id, "simulator": SIM_VERSION}
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
 
 

@@ -25,6 +25,10 @@ from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield, check_pose
 from wlplan.models.repose import relax
 
+# Part of every identity computed from the simulator's answers (datasets, world models,
+# search keys, results), so nothing computed against another version is reused.
+SIM_VERSION = "sim-1"
+
 A_LOAD_INITIAL = (1.0, 0.0, 0.5, 0.5)  # paper §4.1.1: thrust deep, little or no lift
 
 

@@ -22,6 +22,7 @@ from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation, load_c
 from wlplan.models.simulator import (
     A_LOAD_INITIAL,
     DEFAULT_PARAMS,
+    SIM_VERSION,
     SimParams,
     check_action,
     simulate,
@@ -107,7 +108,7 @@ class OracleWorldModel:
         self.params = params
         self.actions = _ORACLE_ACTIONS if actions is None else np.asarray(actions, np.float64)
         self._identity = "oracle-" + hashlib.sha256(
-            repr((params, self.actions.tobytes())).encode()
+            repr((SIM_VERSION, params, self.actions.tobytes())).encode()
         ).hexdigest()[:16]
 
     @property
