@@ -14,7 +14,8 @@ temp folder (``private_ray_tmpdir``), so a plain ``ray.init()`` elsewhere on
 the machine never finds and joins it; ``--address auto`` does not find it either.
 
 Ctrl-C stops it. Importable too: ``start_local_cluster(nodes=2, cpus_per_node=1)``
-returns the started :class:`ray.cluster_utils.Cluster`; call its ``shutdown()``.
+returns the started :class:`ray.cluster_utils.Cluster` (call its ``shutdown()``),
+and ``add_local_node(cluster)`` adds a node to it, as a machine joining would.
 """
 
 from __future__ import annotations
@@ -57,19 +58,28 @@ def start_local_cluster(nodes: int = 2, cpus_per_node: int = 1, *, dashboard: bo
                            "import cluster/local_cluster.py (or set the variable) first")
     from ray.cluster_utils import Cluster
 
-    common = dict(num_cpus=cpus_per_node, node_ip_address=LOOPBACK,
-                  object_store_memory=object_store_mb * 1024 * 1024)
-    head = dict(common, include_dashboard=dashboard, dashboard_host=LOOPBACK)
+    head = dict(_node_args(cpus_per_node, object_store_mb), include_dashboard=dashboard,
+                dashboard_host=LOOPBACK)
     # Token auth, as Ray clients expect by default; it sets RAY_AUTH_MODE in this process.
     cluster = Cluster(initialize_head=True, head_node_args=head, enable_token_auth=True)
     try:
         for _ in range(nodes - 1):
-            cluster.add_node(**common)
+            add_local_node(cluster, cpus_per_node, object_store_mb=object_store_mb)
         cluster.wait_for_nodes()
     except BaseException:
         cluster.shutdown()
         raise
     return cluster
+
+
+def add_local_node(cluster, cpus: int = 1, *, object_store_mb: int = 150):
+    """One more raylet on 127.0.0.1 in a started cluster (a node joining); returns it."""
+    return cluster.add_node(**_node_args(cpus, object_store_mb))
+
+
+def _node_args(cpus: int, object_store_mb: int) -> dict:
+    return dict(num_cpus=cpus, node_ip_address=LOOPBACK,
+                object_store_memory=object_store_mb * 1024 * 1024)
 
 
 @contextlib.contextmanager

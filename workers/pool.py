@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import logging
 import os
+import sys
+import time
 
 from wlplan.models.errors import InputError
+
+log = logging.getLogger(__name__)
+
+# How often a pool that follows a cluster asks it for its CPUs: one GCS call, against
+# rounds of ~50 ms, and a node's actors need seconds to start anyway.
+_LOOK_EVERY_S = 2.0
 
 
 def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
@@ -69,13 +78,26 @@ def _restore_sigterm(handler) -> None:
 
 def _connect_timeout_s() -> float:
     """How long joining a cluster may take: ``WLPLAN_CONNECT_TIMEOUT_S``, default 60 s."""
-    text = os.environ.get("WLPLAN_CONNECT_TIMEOUT_S", "60")
+    return _seconds("WLPLAN_CONNECT_TIMEOUT_S", "60")
+
+
+def _cluster_wait_s() -> float:
+    """How long a pool waits for a cluster's CPUs: ``WLPLAN_CLUSTER_WAIT_S``, default 600 s.
+
+    Ten minutes: after ``ray up`` or ``kubectl apply`` the worker nodes are still
+    installing (torch alone is a large download) when the head already takes jobs.
+    """
+    return _seconds("WLPLAN_CLUSTER_WAIT_S", "600")
+
+
+def _seconds(name: str, default: str) -> float:
+    text = os.environ.get(name, default)
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not value > 0:
-        raise InputError(f"WLPLAN_CONNECT_TIMEOUT_S must be a number of seconds > 0, got {text!r}")
+    if not value > 0 or value == float("inf"):
+        raise InputError(f"{name} must be a number of seconds > 0, got {text!r}")
     return value
 
 
@@ -157,24 +179,77 @@ def check_reachable(address: str, timeout: float = 3.0) -> None:
         raise InputError(f"cannot reach a Ray cluster at {address!r}: {exc}") from None
 
 
+def wait_for_cpus(need: int, cpus, *, address: str, workers: int | None, timeout_s: float,
+                  poll_s: float = 1.0, say=None, clock=time.monotonic,
+                  sleep=time.sleep) -> int:
+    """Wait until ``cpus()`` (the cluster's CPU count) reaches ``need``; returns the count.
+
+    A cluster's head usually offers no CPUs and its worker nodes join minutes after
+    it takes jobs, so a count taken at once would size the pool for a cluster still
+    starting. One line on stderr when the wait starts and one whenever the count
+    changes; after ``timeout_s`` a one-line :class:`InputError` that names both counts.
+    """
+    say = say or (lambda line: print(line, file=sys.stderr, flush=True))
+    have = cpus()
+    if have >= need:
+        return have
+    why = f"--workers {workers}" if workers else "at least one, for one worker"
+    say(f"wlplan: waiting for {need} CPU(s) on the Ray cluster at {address} ({why}); "
+        f"{have} there now; giving up after {timeout_s:g} s (WLPLAN_CLUSTER_WAIT_S)")
+    start = clock()
+    while clock() - start < timeout_s:
+        sleep(poll_s)
+        now = cpus()
+        if now >= need:
+            say(f"wlplan: {now} CPU(s) on the Ray cluster after {clock() - start:.0f} s")
+            return now
+        if now != have:
+            say(f"wlplan: {now} of {need} CPU(s) on the Ray cluster after "
+                f"{clock() - start:.0f} s")
+            have = now
+    hint = "lower --workers or add nodes" if workers else "are the worker nodes up?"
+    raise InputError(f"waited {timeout_s:g} s for {need} CPU(s) on the Ray cluster at {address} "
+                     f"({why}) and found {have}: {hint} (WLPLAN_CLUSTER_WAIT_S sets the wait)")
+
+
+def _cluster_cpus() -> int:
+    import ray
+
+    return int(ray.cluster_resources().get("CPU", 0))
+
+
 class WorkerPool:
-    """K actors, each with its own world model and V-turn table, fed whole batches."""
+    """K actors, each with its own world model and V-turn table, fed whole batches.
+
+    On the embedded Ray, K is ``workers`` or one per core. On a cluster the pool
+    first waits (:func:`wait_for_cpus`) for ``workers`` CPUs, or without it for at
+    least one, and starts one actor per CPU there. Without ``workers`` it then
+    follows the cluster: each CPU that joins later gets an actor, which takes
+    batches from the round after its start-up (:meth:`end_round`).
+    """
 
     def __init__(self, model, vturn, *, workers: int | None = None, address: str | None = None):
         init_ray(address=address, workers=workers)
         import ray
-        from wlplan.workers.actor import EvaluationWorker
 
-        cpus = int(ray.cluster_resources().get("CPU", 1))
-        n = workers or max(1, cpus)
-        if n > cpus:
-            raise InputError(f"{n} workers asked for, but the Ray cluster has {cpus} CPUs "
-                             "(each worker takes one)")
+        if address is None:
+            cpus = int(ray.cluster_resources().get("CPU", 1))
+            n = workers or max(1, cpus)
+            if n > cpus:
+                raise InputError(f"{n} workers asked for, but the Ray cluster has {cpus} CPUs "
+                                 "(each worker takes one)")
+        else:
+            found = wait_for_cpus(workers or 1, _cluster_cpus, address=address,
+                                  workers=workers, timeout_s=_cluster_wait_s())
+            n = workers or found
         self._model_ref, self._vturn_ref = ray.put(model), ray.put(vturn)
         # Core pinning by pool index is only right when all actors share this machine.
-        pin = address is None
-        self.actors = [EvaluationWorker.remote(self._model_ref, self._vturn_ref, i, pin)
-                       for i in range(n)]
+        self._pin = address is None
+        self.actors = [self._start(i) for i in range(n)]
+        self._follow = address is not None and not workers
+        self._starting: list[tuple] = []  # (actor, its info() call): started, no work yet
+        self._failed = 0  # CPUs whose actor failed to start: not tried again
+        self._looked = time.monotonic()
         # state hash -> (bundle ObjectRef, index), for the states of this round and the
         # last one: an Expand round sends the states the round before evaluated, and
         # nothing older is sent again (the coordinator's cache answers it). Holding more
@@ -186,6 +261,11 @@ class WorkerPool:
         # here, so the job's wall-clock measures planning, not start-up, and a worker that
         # cannot start fails the job before anything is written.
         ray.get([a.info.remote() for a in self.actors])
+
+    def _start(self, index: int):
+        from wlplan.workers.actor import EvaluationWorker
+
+        return EvaluationWorker.remote(self._model_ref, self._vturn_ref, index, self._pin)
 
     def __len__(self) -> int:
         return len(self.actors)
@@ -226,8 +306,46 @@ class WorkerPool:
         return refs, picks
 
     def end_round(self) -> None:
-        """Release the references of states not sent in this round or the last."""
+        """Release the references of states not sent in this round or the last; a pool
+        that follows its cluster also grows here (:meth:`_grow`)."""
         self._last_refs, self._refs = self._refs, {}
+        if self._follow:
+            self._grow()
+
+    def _grow(self) -> None:
+        """Give work to the actors that finished starting, and start one per new CPU.
+
+        Between rounds, so a round's batches are cut for the actors it is sent to:
+        an actor joins the round robin only once its constructor has returned
+        (importing torch, unpacking the model: seconds), never holding up a round.
+        """
+        import ray
+
+        if self._starting:
+            calls = [call for _, call in self._starting]
+            ready, _ = ray.wait(calls, num_returns=len(calls), timeout=0)
+            ready = set(ready)
+            started = [x for x in self._starting if x[1] in ready]
+            self._starting = [x for x in self._starting if x[1] not in ready]
+            for actor, call in started:
+                try:
+                    ray.get(call)
+                except ray.exceptions.RayError as exc:
+                    self._failed += 1
+                    log.warning("a worker on a new node failed to start; the job goes on "
+                                "without it: %s", exc)
+                    ray.kill(actor, no_restart=True)
+                    continue
+                self.actors.append(actor)
+                log.info("worker %d joined the pool", len(self.actors))
+        now = time.monotonic()
+        if now - self._looked < _LOOK_EVERY_S:
+            return
+        self._looked = now
+        known = len(self.actors) + len(self._starting) + self._failed
+        for i in range(known, _cluster_cpus()):
+            actor = self._start(i)
+            self._starting.append((actor, actor.info.remote()))
 
     def submit(self, method: str, *args):
         """Send one batch to the next actor (round robin); returns a future."""
@@ -249,6 +367,6 @@ class WorkerPool:
     def shutdown(self) -> None:
         import ray
 
-        for a in self.actors:
+        for a in self.actors + [actor for actor, _ in self._starting]:
             ray.kill(a, no_restart=True)
-        self.actors = []
+        self.actors, self._starting = [], []

@@ -1,8 +1,9 @@
-"""The engine on a two-node Ray cluster (loopback): work reaches both nodes, results match.
+"""The engine on a multi-node Ray cluster (loopback): work reaches every node, results match.
 
-The cluster is ``cluster/local_cluster.py``: two raylets of one CPU each on
-127.0.0.1, so each of two actors must land on its own node. The cluster files
-for real machines (``ray up``, KubeRay) are checked for consistency here too.
+The cluster is ``cluster/local_cluster.py``: raylets of one CPU each on
+127.0.0.1, so each actor must land on its own node. The pool waits for a
+cluster's CPUs and grows onto a node that joins mid-job. The cluster files for
+real machines (``ray up``, KubeRay) are checked for consistency here too.
 """
 
 import copy
@@ -22,10 +23,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from wlplan.engine.cli import build_parser
+from wlplan.engine.cli import build_parser, main
 from wlplan.engine.job import load_job, parse_job
 from wlplan.engine.runner import run_job
+from wlplan.models.errors import InputError
 from wlplan.models.world_model import OracleWorldModel
+from wlplan.workers import pool as pool_mod
 
 ROOT = Path(__file__).resolve().parents[2]
 SCRIPT = ROOT / "cluster" / "local_cluster.py"
@@ -53,22 +56,33 @@ def _token_file(tmp_path) -> Path:
     return path
 
 
-@pytest.fixture
-def cluster(tmp_path, monkeypatch):
+def _started_cluster(nodes: int, tmp_path):
+    """A loopback cluster of ``nodes`` one-CPU raylets, with this test's own token."""
     import ray
 
     ray.shutdown()  # an embedded Ray left by another module would be joined instead
+    lc = _local_cluster()
     # set before the cluster starts; the cluster's shutdown drops Ray's cached token while
     # it is still set, so the next Ray in this process reads the usual sources again
-    monkeypatch.setenv("RAY_AUTH_TOKEN_PATH", str(_token_file(tmp_path)))
-    lc = _local_cluster()
-    with lc.private_ray_tmpdir():
-        c = lc.start_local_cluster(nodes=2, cpus_per_node=1)
+    with pytest.MonkeyPatch.context() as mp, lc.private_ray_tmpdir():
+        mp.setenv("RAY_AUTH_TOKEN_PATH", str(_token_file(tmp_path)))
+        c = lc.start_local_cluster(nodes=nodes, cpus_per_node=1)
         try:
             yield c
         finally:
-            ray.shutdown()  # nothing Ray-initialised is left for the next module
+            ray.shutdown()  # nothing Ray-initialised is left for the next test
             c.shutdown()
+
+
+@pytest.fixture
+def cluster(tmp_path):
+    yield from _started_cluster(2, tmp_path)
+
+
+@pytest.fixture(scope="class")
+def one_node(tmp_path_factory):
+    """A one-node cluster the tests of a class share (each start costs 7-18 s here)."""
+    yield from _started_cluster(1, tmp_path_factory.mktemp("one_node"))
 
 
 def assert_close(a, b, where="record"):
@@ -164,6 +178,101 @@ def test_cli_joins_the_script_cluster_and_the_script_stops_cleanly(tmp_path):
             proc.kill()
             proc.wait()
         err.close()
+
+
+class TestThePoolFollowsTheCluster:
+    def test_workers_the_cluster_lacks_are_waited_for_then_a_one_line_error(
+            self, tmp_path, one_node, monkeypatch, capsys):
+        import ray
+
+        monkeypatch.setenv("WLPLAN_CLUSTER_WAIT_S", "1")
+        (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
+        ray.init(address=one_node.address, log_to_driver=False, logging_level="ERROR")
+        want = int(ray.cluster_resources()["CPU"]) + 1
+        code = main(["run", str(tmp_path / "job.toml"), "--out", str(tmp_path / "out"),
+                     "--address", one_node.address, "--workers", str(want), "--quiet"])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2
+        assert err[0].startswith(f"wlplan: waiting for {want} CPU(s) on the Ray cluster")
+        assert err[-1] == (f"wlplan run: error: waited 1 s for {want} CPU(s) on the Ray cluster "
+                           f"at {one_node.address} (--workers {want}) and found {want - 1}: "
+                           "lower --workers or add nodes (WLPLAN_CLUSTER_WAIT_S sets the wait)")
+        assert not (tmp_path / "out").exists()
+
+    def test_a_node_that_joins_mid_job_gets_work_and_the_plans_match(
+            self, tmp_path, one_node, monkeypatch):
+        import ray
+
+        local = run_job(parse_job(JOB), tmp_path / "local", workers=0, model=MODEL,
+                        progress=False)
+        real_end_round = pool_mod.WorkerPool.end_round
+        joined = []
+
+        def end_round(pool):
+            real_end_round(pool)
+            if joined:
+                return
+            # After the job's first round is sent: a machine joins the running job.
+            joined.append(_local_cluster().add_local_node(one_node, 1))
+            # Hold the driver between rounds, as a long round would, until the pool has
+            # let the new node's actor in by itself. Each end_round also drops the state
+            # references it holds; the next round puts again what it needs.
+            before, deadline = len(pool), time.monotonic() + 120
+            while len(pool) == before:
+                assert time.monotonic() < deadline, "the new node's actor never joined"
+                time.sleep(0.5)
+                real_end_round(pool)
+
+        monkeypatch.setattr(pool_mod.WorkerPool, "end_round", end_round)
+        grown = run_job(parse_job(JOB), tmp_path / "cluster", address=one_node.address,
+                        model=MODEL, progress=False)
+        new_node = joined[0].node_id
+        workers = json.loads((tmp_path / "cluster" / "job.json").read_text())["workers"]
+        assert len(workers) == int(ray.cluster_resources()["CPU"])  # one actor per CPU
+        on_new = [w for w in workers if w["node_id"] == new_node]
+        assert len(on_new) == 1 and on_new[0]["calls"] > 0, workers
+        assert set(grown) == set(local)
+        for label, rec in local.items():
+            assert_close(grown[label], rec, label)
+
+
+def test_wait_for_cpus_prints_progress_and_returns_when_they_are_there():
+    counts, lines, now = iter([0, 0, 1, 1, 3]), [], [0.0]
+
+    def sleep(s):
+        now[0] += s
+
+    got = pool_mod.wait_for_cpus(2, lambda: next(counts), address="HEAD:6379", workers=2,
+                                 timeout_s=60, say=lines.append, clock=lambda: now[0],
+                                 sleep=sleep)
+    assert got == 3  # every CPU there is reported, not only those asked for
+    assert lines == [
+        "wlplan: waiting for 2 CPU(s) on the Ray cluster at HEAD:6379 (--workers 2); 0 there "
+        "now; giving up after 60 s (WLPLAN_CLUSTER_WAIT_S)",
+        "wlplan: 1 of 2 CPU(s) on the Ray cluster after 2 s",
+        "wlplan: 3 CPU(s) on the Ray cluster after 4 s"]
+
+
+def test_wait_for_cpus_without_workers_waits_for_one_and_names_what_it_found():
+    now = [0.0]
+
+    def sleep(s):
+        now[0] += s
+
+    with pytest.raises(InputError) as exc:
+        pool_mod.wait_for_cpus(1, lambda: 0, address="auto", workers=None, timeout_s=5,
+                               say=lambda line: None, clock=lambda: now[0], sleep=sleep)
+    assert str(exc.value) == ("waited 5 s for 1 CPU(s) on the Ray cluster at auto (at least "
+                              "one, for one worker) and found 0: are the worker nodes up? "
+                              "(WLPLAN_CLUSTER_WAIT_S sets the wait)")
+    assert now[0] == 5  # gave up at the timeout, not before or long after
+
+
+@pytest.mark.parametrize("text", ["", "ten", "0", "-5", "inf", "nan"])
+def test_a_bad_cluster_wait_is_a_clear_error(monkeypatch, text):
+    monkeypatch.setenv("WLPLAN_CLUSTER_WAIT_S", text)
+    with pytest.raises(InputError, match="WLPLAN_CLUSTER_WAIT_S must be a number of seconds"):
+        pool_mod._cluster_wait_s()
 
 
 def _lines_to(stream, out: queue.Queue) -> None:
