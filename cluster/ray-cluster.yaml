@@ -5,8 +5,11 @@
 #   ray up cluster/ray-cluster.yaml           # run from the repository root (file_mounts)
 #   ray dashboard cluster/ray-cluster.yaml    # forwards HEAD:8265 to 127.0.0.1:8265
 #   ray job submit --address http://127.0.0.1:8265 -- \
-#       wlplan run /home/wlplan/wlplan/examples/reference.toml --out /tmp/out --address auto
+#       wlplan run '~/wlplan/examples/reference.toml' --out /tmp/out --address auto
 #   ray down cluster/ray-cluster.yaml
+#
+# The job path is quoted so that the head's shell expands ~, to ssh_user's home there,
+# where file_mounts put the checkout.
 #
 # Replace the three addresses, the SSH user and key below. Every machine needs
 # python3.11 with its venv module, passwordless SSH for that user, and to reach the
@@ -35,9 +38,10 @@ upscaling_speed: 1.0
 idle_timeout_minutes: 5
 
 # This checkout, copied to every node (REMOTE: LOCAL; LOCAL relative to where
-# `ray up` runs), so nodes run exactly the code the job was written against.
+# `ray up` runs), so nodes run exactly the code the job was written against. REMOTE
+# is in ssh_user's home on each node, whatever that user is called.
 file_mounts:
-  /home/wlplan/wlplan: .
+  ~/wlplan: .
 # Not the git history, nor anything .gitignore lists (out/, data/, caches).
 rsync_exclude:
   - "**/.git"
@@ -59,7 +63,7 @@ setup_commands:
   # install of the pinned torch pulls the multi-GB CUDA build.
   - >-
     ~/wlplan-venv/bin/python -m pip install --extra-index-url https://download.pytorch.org/whl/cpu
-    /home/wlplan/wlplan
+    ~/wlplan
   - ~/wlplan-venv/bin/ray disable-usage-stats
   - grep -q RAY_USAGE_STATS_ENABLED ~/.bashrc || echo 'export RAY_USAGE_STATS_ENABLED=0' >> ~/.bashrc
 

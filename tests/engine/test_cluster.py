@@ -11,6 +11,7 @@ import importlib.util
 import json
 import os
 import queue
+import re
 import secrets
 import shlex
 import signal
@@ -295,6 +296,27 @@ def test_ray_up_config_passes_rays_own_validation():
     starts = cfg["head_start_ray_commands"] + cfg["worker_start_ray_commands"]
     assert all("--num-cpus=" in c for c in starts if "ray start" in c)  # resources pinned
     assert all("RAY_USAGE_STATS_ENABLED=0" in c for c in starts if "ray start" in c)
+
+
+def test_ray_up_paths_follow_the_ssh_user_and_the_submit_commands_match():
+    """The checkout goes to ~/ of whatever ssh_user is, the nodes install it from there,
+    and every `ray job submit` for the ray up cluster (config comments, both guides)
+    names a job file inside it, quoted so that the head's shell expands the ~."""
+    cfg = _yaml("ray-cluster.yaml")
+    [(remote, local)] = cfg["file_mounts"].items()
+    assert remote.startswith("~/") and local == "."
+    installed = [c.split()[-1] for c in cfg["setup_commands"] if "pip install" in c]
+    assert [p for p in installed if p[0] in "~/."] == [remote]  # what pip installs from a path
+    for name in ("cluster/ray-cluster.yaml", "cluster/README.md", "docs/cluster.md"):
+        text = (ROOT / name).read_text()
+        assert "/home/" not in text, name
+        submits = re.findall(r"^[#\s]*(wlplan run '~/.*)$", text, flags=re.MULTILINE)
+        assert submits, f"{name} shows no job submission to the ray up cluster"
+        for line in submits:
+            args = build_parser().parse_args(shlex.split(line, comments=True)[1:])
+            assert (args.command, args.address) == ("run", "auto"), line
+            job = str(args.job)
+            assert job.startswith(remote + "/") and (ROOT / job[len(remote) + 1:]).is_file()
 
 
 def test_kuberay_manifests_agree_and_the_entrypoint_parses():
