@@ -10,7 +10,7 @@
 #
 # Assumes KubeRay operator v1.5.1 or newer (authOptions) and an image built from
 # this repository: Ray 2.61.0 on Python 3.11 with wlplan installed and the
-# checkout at /app (cluster/README.md has the Dockerfile). Replace IMAGE below.
+# checkout at /app (cluster/Dockerfile). Replace IMAGE below.
 # See docs/cluster.md.
 apiVersion: ray.io/v1
 kind: RayCluster

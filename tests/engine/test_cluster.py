@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -317,6 +318,28 @@ def test_ray_up_paths_follow_the_ssh_user_and_the_submit_commands_match():
             assert (args.command, args.address) == ("run", "auto"), line
             job = str(args.job)
             assert job.startswith(remote + "/") and (ROOT / job[len(remote) + 1:]).is_file()
+
+
+def test_one_dockerfile_whose_ray_and_python_are_the_pinned_ones():
+    """cluster/Dockerfile is the only image recipe in the docs and files (a copy would
+    drift from it), and its base image carries the Ray that pyproject pins and the
+    manifests declare."""
+    recipes = []
+    for folder, dirs, files in os.walk(ROOT):
+        # not into outputs, build trees, venvs or hidden folders (.git): no docs there
+        dirs[:] = [d for d in dirs if not d.startswith(".")
+                   and d not in ("out", "data", "build", "dist", "venv")]
+        for f in files:
+            path = Path(folder) / f
+            if path.suffix in ("", ".md", ".yaml") and "FROM rayproject/ray" in path.read_text(
+                    errors="replace"):
+                recipes.append(path.relative_to(ROOT).as_posix())
+    assert recipes == ["cluster/Dockerfile"]
+    [base] = re.findall(r"^FROM (\S+)", (ROOT / "cluster" / "Dockerfile").read_text(), re.M)
+    pins = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    ray_pin = next(d for d in pins if d.startswith("ray==")).removeprefix("ray==")
+    assert base == f"rayproject/ray:{ray_pin}-py311-cpu"
+    assert _yaml("kuberay-rayjob.yaml")["spec"]["rayClusterSpec"]["rayVersion"] == ray_pin
 
 
 def test_kuberay_manifests_agree_and_the_entrypoint_parses():
