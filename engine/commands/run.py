@@ -18,7 +18,10 @@ def register(sub) -> None:
                         "RAY_ADDRESS); default: start an embedded local Ray, or inside a Ray "
                         "job (ray job submit, a KubeRay RayJob) join the job's cluster")
     p.add_argument("--workers", type=int, default=None,
-                   help="worker actors (default: one per CPU; 0 = no Ray, in this process)")
+                   help="worker actors (default: one per core; on a cluster one per CPU, "
+                        "growing as nodes join); on a cluster the job first waits up to "
+                        "WLPLAN_CLUSTER_WAIT_S seconds (default 600) for K CPUs, or for "
+                        "one; 0 = no Ray, in this process")
     p.add_argument("--cache", type=Path, default=None,
                    help="Zarr state cache (default OUT/cache.zarr); share it across jobs")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
