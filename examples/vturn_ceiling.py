@@ -39,6 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wlplan.models import vturn as V  # noqa: E402
+from wlplan.models.jit import jit  # noqa: E402
 from wlplan.models.scenario import RECEIVER_POSE  # noqa: E402
 from wlplan.models.vturn_table import DEFAULT_GRID, TableGrid  # noqa: E402
 
@@ -50,7 +51,7 @@ LOOKUPS = ("interpolated", "exact")
 LIMIT = 0.03  # the issue's max relative error
 
 
-@V._jit
+@jit
 def _sector_minima_multi(coef, prm, base, sectors, scan_a, scan_b, scan_p, starts, xtol,
                          ftol, maxfev):
     """[sectors, 4]: (objective, a m, b m, φ rad) per sector, as ``V._sector_minima`` but
