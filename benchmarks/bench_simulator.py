@@ -1,22 +1,94 @@
-"""Reference simulator speed: time per loading on one core (issue 2 goal: median ≤ 20 ms).
+"""Reference simulator speed: time per loading on one core, against a baseline commit.
 
     python benchmarks/bench_simulator.py [--loadings N] [--numpy] [--calibration]
+                                         [--baseline REV]
 
 Runs random listup poses and random actions on the ten reference piles, in one
-process (one core), after a warm-up that compiles the relaxation kernel. What
-is timed is also checked (exit 1 if not): finite results, soil conserved, and
-loads a calibrated simulator gives at a fresh face.
+process (one core), after a warm-up that compiles the kernels. What is timed is
+also checked (exit 1 if not): finite results, soil conserved (apron included),
+and loads in the range a calibrated simulator gives at fresh faces.
+
+``--baseline REV`` times the same loadings with the simulator of git revision
+REV (checked out into a temporary ``git worktree``, imported in a subprocess
+ahead of the installed package) and prints the ratio: the simulator issue's
+speed goal is at most 3× the commit before simulator v2 (``--baseline 7e01dd5``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import statistics
-import time
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+# The timing protocol, run by this process and by the baseline's (stdin: the loadings).
+_TIMER = r"""
+import json, sys, time
+import numpy as np
+from wlplan.models.pile import reference_pile
+from wlplan.models.simulator import simulate
+spec = json.load(sys.stdin)
+piles = {s: reference_pile(s) for s in set(spec["pile"])}
+simulate(piles[spec["pile"][0]], spec["pose"][0], spec["action"][0])  # warm-up, JIT
+out = []
+for s, pose, a in zip(spec["pile"], spec["pose"], spec["action"]):
+    t0 = time.perf_counter()
+    r = simulate(piles[s], pose, a)
+    out.append([time.perf_counter() - t0, r.mass, r.time, r.work, r.balance, r.volume])
+json.dump(out, sys.stdout)
+"""
+
+
+def loadings(n: int, seed: int) -> dict:
+    """n random (pile seed 0-9, listup pose, uniform a_load) as JSON-ready lists."""
+    from wlplan.models.listup import listup
+    from wlplan.models.pile import reference_pile
+
+    rng = np.random.default_rng(seed)
+    cands = {s: listup(reference_pile(s)) for s in range(10)}
+    spec = {"pile": [], "pose": [], "action": []}
+    for _ in range(n):
+        s = int(rng.integers(10))
+        spec["pile"].append(s)
+        spec["pose"].append(cands[s][int(rng.integers(len(cands[s])))].tolist())
+        spec["action"].append(rng.uniform(0.0, 1.0, 4).tolist())
+    return spec
+
+
+def run_timer(spec: dict, *, pythonpath: str | None = None, numpy_relax: bool = False):
+    """[N, 6] seconds, M, T, W, balance, volume of each loading, in a fresh process."""
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    code = _TIMER
+    if numpy_relax:
+        code = "import wlplan.models.repose as _r; _r._relax_compiled = None\n" + code
+    proc = subprocess.run([sys.executable, "-c", code], input=json.dumps(spec), env=env,
+                          capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"timing run failed:\n{proc.stderr[-2000:]}")
+    return np.array(json.loads(proc.stdout))
+
+
+def baseline_path(rev: str, workdir: Path) -> str:
+    """A PYTHONPATH under which ``wlplan`` is revision ``rev`` of this repository."""
+    tree = workdir / "tree"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+                   check=True, capture_output=True)
+    shim = workdir / "shim" / "wlplan"
+    shim.mkdir(parents=True)
+    (shim / "__init__.py").write_text("")
+    for name in ("engine", "workers", "models"):
+        (shim / name).symlink_to(tree / name)
+    return str(shim.parent)
 
 
 def main(argv=None) -> int:
@@ -26,58 +98,53 @@ def main(argv=None) -> int:
     ap.add_argument("--numpy", action="store_true", help="force the NumPy relaxation path")
     ap.add_argument("--calibration", action="store_true",
                     help="also print the calibration table of docs/simulator.md")
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help="also time git revision REV's simulator on the same loadings")
     args = ap.parse_args(argv)
     if args.loadings < 1:
         ap.error(f"--loadings must be >= 1, got {args.loadings}")  # nothing timed, nothing checked
     if args.calibration:
         _calibration()
-
-    import wlplan.models.repose as repose
-    from wlplan.models.listup import listup
-    from wlplan.models.pile import reference_pile
-    from wlplan.models.simulator import simulate
-
-    if args.numpy:
-        repose._relax_compiled = None
-    rng = np.random.default_rng(args.seed)
-    piles = [reference_pile(s) for s in range(10)]
-    cands = [listup(h) for h in piles]
-    simulate(piles[0], cands[0][0], (1.0, 0.0, 0.5, 0.5))  # warm-up / JIT
-    times, results = [], []
-    for _ in range(args.loadings):
-        k = int(rng.integers(10))
-        pose = cands[k][int(rng.integers(len(cands[k])))]
-        a = rng.uniform(0.0, 1.0, 4)
-        t0 = time.perf_counter()
-        r = simulate(piles[k], pose, a)
-        times.append(time.perf_counter() - t0)
-        results.append(r)
-    ms = np.array(times) * 1e3
-    ok, checks = _check(results)
-    path = "numpy" if repose._relax_compiled is None else "numba"
+    spec = loadings(args.loadings, args.seed)
+    rows = run_timer(spec, numpy_relax=args.numpy)
+    ms = rows[:, 0] * 1e3
+    ok, checks = _check(rows)
+    path = "numpy" if args.numpy else "numba"
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"Python {platform.python_version()}, relaxation path: {path}")
     print(f"loadings: {args.loadings} (random listup poses and actions, ten piles)")
     print(f"time per loading [ms]: median {statistics.median(ms):.1f}  p90 "
-          f"{np.percentile(ms, 90):.1f}  max {ms.max():.1f}   (goal: median <= 20)")
-    print(f"mean mass {np.mean([r.mass for r in results]) / 1e3:.2f} t")
+          f"{np.percentile(ms, 90):.1f}  max {ms.max():.1f}")
+    print(f"mean mass {rows[:, 1].mean() / 1e3:.2f} t")
     print(f"check: soil conserved in every loading and plausible loads ({checks}): {ok}")
+    if args.baseline:
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                base = run_timer(spec, pythonpath=baseline_path(args.baseline, Path(tmp)),
+                                 numpy_relax=args.numpy)
+            finally:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
+                                str(Path(tmp) / "tree")], capture_output=True, check=False)
+        ratio = statistics.median(ms) / statistics.median(base[:, 0] * 1e3)
+        fast = ratio <= 3.0
+        print(f"baseline {args.baseline}: median {statistics.median(base[:, 0]) * 1e3:.1f} ms "
+              f"per loading; this / baseline = {ratio:.2f}")
+        print(f"check: a loading costs at most 3x the baseline's: {fast}")
+        ok = ok and fast
     return 0 if ok else 1
 
 
-# Every loading here is at an untouched face of a reference pile (the piles are never
-# dug), where the calibration of tests/models/test_simulator.py puts the best loading at
-# 3.5-5.2 t; random actions there averaged 4.9 t over 2,000 loadings (single ones
-# 2.6-5.2 t), so a mean outside the band means the timed simulator is not the calibrated
-# one, and a zero load means it did not dig at all.
-MASS_BAND_KG = (3500.0, 5200.0)
+# Random poses and actions at untouched faces of the reference piles load 1.9-4.7 t
+# (docs/simulator.md); a mean outside this band means the timed simulator is not the
+# calibrated one, and a zero load means it did not dig at all.
+MASS_BAND_KG = (3000.0, 4800.0)
 
 
-def _check(results) -> tuple[bool, str]:
+def _check(rows) -> tuple[bool, str]:
     """Whether what was timed is right, and the figures that say so, for the check line."""
     from wlplan.models.simulator import DEFAULT_PARAMS
 
-    mtw = np.array([(r.mass, r.time, r.work, r.balance, r.volume) for r in results])
+    mtw = rows[:, 1:]
     # max(0.0, nan) is 0.0, and a NaN slips through comparisons as easily: every verdict
     # below requires `finite`, so a NaN or inf anywhere fails the check
     finite = bool(np.isfinite(mtw).all())

@@ -192,3 +192,93 @@ def _save(fig, plt, path) -> Path:
     fig.savefig(path, bbox_inches="tight")
     plt.close(fig)
     return path
+
+
+def plot_loading(before: Heightfield, pose, a_load, result, path: Path, *, params=None,
+                 title: str = "") -> Path:
+    """One loading as time series beside the cut it leaves (``wlplan simulate --plot``).
+
+    ``result`` is a LoadingResult with its trace (models.simulator.simulate(trace=True)).
+    Panels: the edge's path through the face (section along the dig heading, before and
+    after), the dig force against the controller's thresholds and the traction, the
+    lift and curl rates, the fill against the heaped capacity, the engine's power
+    split, and a plan view of the height change [m].
+    """
+    from wlplan.models.simulator import DEFAULT_PARAMS, controller
+
+    p = params or DEFAULT_PARAMS
+    tr = result.trace
+    plt = _pyplot()
+    fig = plt.figure(figsize=(14, 7.5), dpi=110, layout="constrained")
+    grid = fig.add_gridspec(2, 3)
+    x, y, th = (float(v) for v in pose)
+    u = np.linspace(-1.5, max(float(tr["s_edge"].max()), 1.0) + 2.0, 300)
+    ax = fig.add_subplot(grid[0, 0])
+    for hf, style, label in ((before, "-", "surface before"),
+                             (result.heightfield, "--", "after (settled, apron)")):
+        ax.plot(u, _section(hf, x, y, th, u), style, color="0.3", label=label)
+    sc = ax.scatter(tr["s_edge"], tr["z_edge"], c=tr["t"], s=6, cmap="viridis", zorder=3)
+    fig.colorbar(sc, ax=ax, label="time [s]", shrink=0.8)
+    ax.set(xlabel="along the dig heading from the dig point [m]", ylabel="height [m]",
+           title="cutting edge through the face")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(loc="upper left", fontsize=8)
+    thr = controller(a_load, p)
+    ax = fig.add_subplot(grid[0, 1])
+    ax.plot(tr["t"], tr["force"] / 1e3, label="soil resistance")
+    ax.plot(tr["t"], tr["traction"] / 1e3, label="tractive force")
+    for value, label, style in ((p.f_ref, "F_ref (traction limit, heaped)", ":"),
+                                (thr[0], "lift threshold", "--"), (thr[2], "curl threshold", "-.")):
+        ax.axhline(value / 1e3, ls=style, color="0.4", lw=1, label=label)
+    ax.set(xlabel="time [s]", ylabel="force [kN]", title="dig force and the machine's limits")
+    ax.legend(fontsize=7)
+    ax = fig.add_subplot(grid[0, 2])
+    ax.plot(tr["t"], tr["lift"], label="boom lift [m/s]")
+    ax.plot(tr["t"], tr["curl"], label="bucket curl [rad/s]")
+    ax.plot(tr["t"], tr["v"], label="machine speed [m/s]", alpha=0.6)
+    ax.set(xlabel="time [s]", title="controller and machine")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(grid[1, 0])
+    ax.plot(tr["t"], tr["volume"], label="in the bucket")
+    ax.axhline(p.capacity, ls=":", color="0.4", label=f"heaped capacity {p.capacity:g} m³")
+    ax.set(xlabel="time [s]", ylabel="volume [m³]",
+           title=f"fill: {result.mass / 1e3:.2f} t, {result.spilled:.2f} m³ spilled")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(grid[1, 1])
+    ax.plot(tr["t"], tr["p_trac"] / 1e3, label="engine power to the converter")
+    ax.plot(tr["t"], tr["p_hyd"] / 1e3, label="hydraulic power at the cylinders")
+    ax.axhline(p.engine_power / 1e3, ls=":", color="0.4", label="engine power")
+    ax.set(xlabel="time [s]", ylabel="power [kW]", title="where the engine's power goes")
+    ax.legend(fontsize=8)
+    ax = fig.add_subplot(grid[1, 2])
+    _draw_cut(ax, fig, before, result.heightfield, (x, y, th))
+    fig.suptitle(title or f"M {result.mass / 1e3:.2f} t   T {result.time:.1f} s   "
+                 f"W {result.work / 1e6:.3f} MJ   (dig ended by {result.event})")
+    return _save(fig, plt, path)
+
+
+def _section(hf: Heightfield, x: float, y: float, th: float, u: np.ndarray) -> np.ndarray:
+    """Heights [m] along the dig heading through (x, y), bilinear, at distances u [m]."""
+    from scipy.ndimage import map_coordinates
+
+    wx, wy = x + u * math.cos(th), y + u * math.sin(th)
+    rows = (wy - hf.origin[1]) / hf.cell
+    cols = (wx - hf.origin[0]) / hf.cell
+    return map_coordinates(hf.z.astype(np.float64), [rows, cols], order=1, mode="nearest")
+
+
+def _draw_cut(ax, fig, before: Heightfield, after: Heightfield, pose) -> None:
+    """Plan view of after − before [m] around the dig pose, with the heading."""
+    x, y, th = pose
+    xs, ys = before.cell_centres()
+    box = (np.abs(xs - x) <= 5.0)[None, :] & (np.abs(ys - y) <= 5.0)[:, None]
+    iy, ix = np.nonzero(box)
+    dz = (after.z.astype(np.float64) - before.z)[iy.min():iy.max() + 1, ix.min():ix.max() + 1]
+    ext = (xs[ix.min()] - before.cell / 2, xs[ix.max()] + before.cell / 2,
+           ys[iy.min()] - before.cell / 2, ys[iy.max()] + before.cell / 2)
+    lim = max(float(np.abs(dz).max()), 1e-3)
+    im = ax.imshow(dz, origin="lower", extent=ext, cmap="RdBu", vmin=-lim, vmax=lim)
+    fig.colorbar(im, ax=ax, label="height change [m] (red: removed, blue: added)", shrink=0.9)
+    ax.arrow(x, y, 1.5 * math.cos(th), 1.5 * math.sin(th), width=0.05, color="k")
+    ax.set(xlabel="x [m]", ylabel="y [m]", title="the cut, the apron and the settled face")
+    ax.set_aspect("equal")

@@ -1,35 +1,46 @@
 """Reference loading simulator: one automatic bucket filling in a gravel heightfield.
 
 Stands in for the paper's DEM simulator (SPEC §3, §6); the equations, every
-parameter and its source are in ``docs/simulator.md``. In one sentence: the
-machine drives the bucket into the pile with tyre traction against a
-cohesionless Fundamental-Earthmoving-Equation resistance, an admittance-type
-controller lifts the boom and curls the bucket as the dig force rises, soil that
-the cutting edge passes under enters the bucket up to its capacity, the excess
-stays on the pile in front of the lip, and the disturbed area relaxes to the
-angle of repose.
+parameter and its source are in ``docs/simulator.md``. In short: the loader
+drives its bucket into the pile with tyre traction (less on loose spoil)
+against the soil's resistance (the Fundamental Earthmoving Equation with its
+surcharge term, side crescents loaded by any flanks, side-plate friction and
+the filling resistance of the load); an admittance controller lifts the boom
+and curls the bucket as the sensed dig force rises, at rates the hydraulic
+power left over by the driveline allows; soil enters continuously with the
+edge's travel; what the bucket cannot retain runs off as spill, which lands on
+the floor in front of the face as an apron; and the disturbed area settles at
+the dynamic angle of repose.
 
 Soil bookkeeping is done on the global grid's own cells (no resampling), so
 pile volume before = pile volume after + bucket volume to float rounding.
+The digging dynamics are in :mod:`models.digging`, compiled once.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
+from wlplan.models import driveline
 from wlplan.models import machine as mc
+from wlplan.models.digging import TRACE, Kernel, dig
 from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield, check_pose
 from wlplan.models.repose import relax
 
 # Part of every identity computed from the simulator's answers (datasets, world models,
 # search keys, results), so nothing computed against another version is reused.
-SIM_VERSION = "sim-1"
+SIM_VERSION = "sim-2"
 
 A_LOAD_INITIAL = (1.0, 0.0, 0.5, 0.5)  # paper §4.1.1: thrust deep, little or no lift
+
+_LANE = 0.1  # m, lane width of the bucket-frame surface samples
+_DU = 0.05  # m, along-track spacing of the surface samples
+_U_BACK = 3.4  # m of samples behind the dig point (the front tyres start there)
+_U_AHEAD = 7.0  # m of samples ahead of it (beyond the crowd limit, for the forces there)
 
 
 def earthmoving_n_gamma(alpha_deg: float, phi_deg: float, delta_deg: float) -> tuple[float, float]:
@@ -56,34 +67,61 @@ class SimParams:
     delta_deg: float = 25.0  # soil–steel friction, deg (SPEC §6)
     rake_deg: float = 60.0  # effective rake of the bucket lip, deg (loader buckets 45–60°)
     crescent: float = 0.6  # Godwin–Spoor side-crescent factor κ (SPEC §6)
-    fill_resistance: float = 1.2  # c_f: filling resistance c_f ρ g V per m³ in the bucket
-    repose_deg: float = mc.REPOSE_ANGLE_DEG  # deg (SPEC §2)
-    # machine
+    repose_deg: float = mc.REPOSE_ANGLE_DEG  # static angle of repose, deg (SPEC §2)
+    settle_deg: float = 30.0  # dynamic angle a disturbed slope comes to rest at, deg
+    # machine and tyres
     mass: float = mc.MASS_VEHICLE  # kg
-    traction_max: float = mc.TRACTION_MAX  # N, adhesion-limited tractive effort
-    wheel_power: float = mc.WHEEL_POWER  # W at the wheels
-    rolling: float = mc.ROLLING_COEFF  # μ_r
+    traction_firm: float = mc.TRACTION_COEFF  # -, tyre traction on the firm floor
+    traction_loose: float = 0.36  # -, on loose gravel (Caterpillar handbook)
+    rolling: float = mc.ROLLING_COEFF  # μ_r on the firm floor (paper §4.2)
+    rolling_loose: float = 0.10  # μ_r on loose sand and gravel (Caterpillar handbook)
+    loose_depth: float = 0.15  # m of spoil under the tyres that counts as fully loose
+    climb_share: float = 0.5  # -, share of the weight raised when the front tyres climb
+    axle_back: float = 1.5  # m, front axle behind the boom pivot
+    tyre_track: float = 1.9  # m, distance between the front tyres' centres
+    tyre_width: float = 0.5  # m
     throttle_rate: float = mc.THROTTLE_RATE  # 1/s
-    v_dig: float = 1.0  # m/s (3.6 km/h) target speed into the pile, auto-dig entry speed
-    # bucket and boom
+    v_dig: float = 1.0  # m/s (3.6 km/h) entry speed into the pile
+    # driveline and hydraulics (first gear while digging)
+    engine_power: float = mc.ENGINE_POWER  # W
+    v_couple: float = driveline.V_COUPLE_DIG  # m/s at converter speed ratio 1, 1st gear
+    stall_ratio: float = driveline.STALL_RATIO  # -
+    coupling: float = driveline.COUPLING  # -
+    gear_eff: float = driveline.GEAR_EFF  # -
+    hydraulic_eff: float = 0.75  # -, pump, valves and cylinders
+    lift_rate: float = 0.20  # m/s, most boom-pivot rise the controller commands while digging
+    raise_rate: float = 0.40  # m/s, boom-pivot rise at breakout (loaded, full pump flow)
+    curl_rate: float = 0.35  # rad/s, pump-flow limit of the curl (≈ 20 °/s)
+    # bucket
     width: float = mc.BUCKET_WIDTH  # m
-    capacity: float = mc.BUCKET_CAPACITY  # m³ heaped
+    capacity: float = mc.BUCKET_CAPACITY  # m³ heaped, retained at the carry attitude
+    capacity_dig: float = 0.6  # m³ retained at the digging attitude (mouth facing forward)
     radius: float = mc.BUCKET_RADIUS  # m, pivot to cutting edge
-    mouth: float = 0.9  # m, height of the bucket opening above the cutting edge
+    mouth: float = 0.9  # m, height of the opening above the cutting edge
     edge_angle0_deg: float = -30.0  # deg, edge below the pivot at the start (floor level)
-    curl_max_deg: float = 90.0  # deg of curl from digging to carry position
+    curl_max_deg: float = 90.0  # deg of curl from digging to carry
     bucket_mass: float = mc.BUCKET_ASSEMBLY_MASS  # kg lifted with the load
-    lift_rate: float = 0.30  # m/s, max boom-pivot rise speed while digging
-    tilt_rate: float = 0.20  # rad/s, max curl rate while digging
-    clearance: float = 0.15  # m the edge rises above the soil at breakout
-    # controller: rates ∝ clip((F - p_thr F_max) / (p_span F_max + span_min), 0, 1)
-    span_min: float = 0.02  # fraction of F_max, keeps a zero span a steep ramp, not a 0/0
+    load_arm: float = 0.5  # -, load centre's curl arm as a share of the radius
+    wall_length: float = 1.0  # m, side plates behind the cutting edge
+    clearance: float = 0.15  # m the edge rises above the soil ahead at breakout
+    # controller (docs/simulator.md, "Controller"): thresholds and spans as fractions of
+    # F_ref, each a_load component mapped linearly onto a bounded range
+    lift_lo: float = 0.65  # -, lift threshold at p1 = 0 (p1 = 1: F_ref, never reached)
+    curl_lo: float = 0.2  # -, curl threshold at p3 = 0
+    curl_hi: float = 0.5  # -, curl threshold at p3 = 1
+    span_lo: float = 0.5  # -, reactivity span at p2 (p4) = 0: the valves' proportional band
+    span_hi: float = 1.0  # -, reactivity span at p2 (p4) = 1
+    curl_base: float = 0.0  # -, share of the curl rate commanded whatever the force
+    force_filter: float = 0.2  # s, low-pass time constant of the sensed dig force
     # run
-    reach: float = 2.2  # m, max edge travel into the pile (front wheels reach the toe)
-    dt: float = 0.05  # s, integration step
+    dt: float = 0.02  # s, integration step
     t_max: float = 25.0  # s, digging time limit
-    t_stall: float = 1.5  # s at standstill with no boom/bucket motion ends the dig
-    relax_margin: float = 2.0  # m around the cut that the repose relaxation may change
+    crowd_max: float = 6.0  # m, deepest the edge may go past the dig point (auto-dig limit)
+    stall_tau: float = 2.0  # s, stall supervisor time constant
+    stall_end: float = 0.7  # -, supervisor level ending the dig (≈ 1.2 s of full stall)
+    motion_ref: float = 0.25  # -, v/v_dig + lift/max + curl/max below which it counts as held
+    apron_back: float = 1.2  # m, spill lands on the floor up to this far before the dig point
+    relax_margin: float = 2.0  # m around the cut that the settling may change
     n_gamma: float = field(init=False)  # FEE factor at the optimal failure angle
     beta_deg: float = field(init=False)  # failure-plane angle, deg
 
@@ -92,28 +130,97 @@ class SimParams:
         object.__setattr__(self, "n_gamma", n)
         object.__setattr__(self, "beta_deg", b)
 
+    @property
+    def f_ref(self) -> float:
+        """N: the controller's force scale, the most traction the firm floor gives a
+        machine with a heaped bucket (so the sensed force never exceeds it)."""
+        return self.traction_firm * (self.mass + self.capacity * self.density) * mc.G
 
+    def kernel(self) -> Kernel:
+        """The constants :func:`models.digging.dig` integrates with."""
+        phi, delta = math.radians(self.phi_deg), math.radians(self.delta_deg)
+        alpha = math.radians(self.rake_deg)
+        # Failure planes from the flat-ground optimum up to near the steepest the wedge
+        # geometry allows (cos(α+δ) + sin(α+δ) cot(β+φ) > 0).
+        beta_top = math.pi / 2 - phi + math.atan(1.0 / math.tan(alpha + delta) if
+                                                  alpha + delta != math.pi / 2 else 0.0)
+        betas = np.linspace(math.radians(self.beta_deg), math.radians(self.beta_deg) +
+                            0.9 * (beta_top - math.radians(self.beta_deg)), 8)
+        den = math.cos(alpha + delta) + math.sin(alpha + delta) / np.tan(betas + phi)
+        n_g = (1.0 / math.tan(alpha) + 1.0 / np.tan(betas)) / (2.0 * den)
+        return Kernel(
+            beta_cot=tuple(float(v) for v in 1.0 / np.tan(betas)),
+            beta_ng=tuple(float(v) for v in n_g),
+            g=mc.G, rho=self.density, n_gamma=self.n_gamma, n_q=2.0 * self.n_gamma,
+            cot_beta=1.0 / math.tan(math.radians(self.beta_deg)), crescent=self.crescent,
+            wall=(1.0 - math.sin(phi)) * math.tan(delta),
+            c_fill=math.tan(delta), floor_drag=math.tan(delta) * self.bucket_mass * mc.G,
+            c_front=math.tan(phi), lane=_LANE,
+            n_flank=_N_FLANK, radius=self.radius, a0=math.radians(self.edge_angle0_deg),
+            mouth=self.mouth, curl_max=math.radians(self.curl_max_deg),
+            lift_rate=self.lift_rate, raise_rate=self.raise_rate, curl_rate=self.curl_rate,
+            curl_base=self.curl_base,
+            tau_force=self.force_filter, mass=self.mass,
+            bucket_mass=self.bucket_mass, load_arm=self.load_arm, mu_firm=self.traction_firm,
+            mu_loose=self.traction_loose, rr_firm=self.rolling, rr_loose=self.rolling_loose,
+            h_loose=self.loose_depth, climb_share=self.climb_share, axle_back=self.axle_back,
+            tyre_v=self.tyre_track / 2, tyre_half=self.tyre_width / 2,
+            wall_len=self.wall_length, power=self.engine_power, v_couple=self.v_couple,
+            stall_ratio=self.stall_ratio, coupling=self.coupling, gear_eff=self.gear_eff,
+            eta_hyd=self.hydraulic_eff, throttle_rate=self.throttle_rate, v_dig=self.v_dig,
+            cap_dig=self.capacity_dig, cap_heap=self.capacity,
+            stall_tau=self.stall_tau, stall_end=self.stall_end, motion_ref=self.motion_ref,
+            dt=self.dt, t_max=self.t_max, crowd_max=self.crowd_max, clearance=self.clearance,
+            smooth_k=20.0,
+        )
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+_N_FLANK = 3  # lanes sampled beside each side plate (0.3 m of flank)
 DEFAULT_PARAMS = SimParams()
+_KERNELS: dict[SimParams, Kernel] = {}
 
 
 @dataclass(frozen=True)
 class LoadingResult:
     """Outcome of one loading (SPEC §3)."""
 
-    heightfield: Heightfield  # H' after the loading and relaxation
+    heightfield: Heightfield  # H' after the loading, the spill and the settling
     mass: float  # kg in the bucket, M
-    time: float  # s, T: contact to bucket clear of the pile
-    work: float  # J, W: positive mechanical work (traction + hydraulics)
+    time: float  # s, T: edge at the toe to bucket clear of the pile
+    work: float  # J, W: engine work for traction (through the driveline) and hydraulics
     volume: float  # m³ in the bucket
-    spilled: float  # m³ that reached the lip but stayed on the pile
+    spilled: float  # m³ taken in but not retained: the apron and the heap left at the lip
     volume_before: float  # m³ of soil on the map before
     volume_after: float  # m³ after
-    trace: dict | None = None  # per-step time series when asked for
+    event: str = "curl"  # what ended the dig: "curl" (carry), "stall", "time", "crowd"
+    trace: dict | None = None  # per-step time series (models.digging.TRACE) when asked for
 
     @property
     def balance(self) -> float:
         """Volume error before − after − bucket, m³ (≈ 0: soil is conserved)."""
         return self.volume_before - self.volume_after - self.volume
+
+
+def controller(a_load, params: SimParams = DEFAULT_PARAMS) -> np.ndarray:
+    """The admittance controller's setting for a_load [4]: [lift threshold, lift span,
+    curl threshold, curl span] in N.
+
+    Each component maps linearly onto its bounded range (fractions of F_ref):
+    p1 → lift threshold [lift_lo, 1] (p1 = 1: the sensed force never gets there),
+    p2 → lift span [span_lo, span_hi], p3 → curl threshold [curl_lo, curl_hi],
+    p4 → curl span [span_lo, span_hi].
+    """
+    a, p = check_action(a_load), params
+    f = p.f_ref
+    return np.array([
+        (p.lift_lo + (1.0 - p.lift_lo) * a[0]) * f,
+        (p.span_lo + (p.span_hi - p.span_lo) * a[1]) * f,
+        (p.curl_lo + (p.curl_hi - p.curl_lo) * a[2]) * f,
+        (p.span_lo + (p.span_hi - p.span_lo) * a[3]) * f,
+    ])
 
 
 def check_action(a_load) -> np.ndarray:
@@ -129,47 +236,46 @@ def check_action(a_load) -> np.ndarray:
     return a
 
 
-@dataclass
-class _Strip:
-    """The global cells under the bucket's path, sorted by distance along the heading."""
+@dataclass(frozen=True)
+class _Frame:
+    """The bucket frame at a dig pose: surface samples and the global cells in the path."""
 
-    iy: np.ndarray  # [K] int, global row
-    ix: np.ndarray  # [K] int, global column
-    u: np.ndarray  # [K] m along the heading from the dig point, ascending
-    ahead: np.ndarray  # [n_bins, n_lanes] m, surface sampled in 0.1 m bins × lanes
-    back: float  # m of strip behind the dig point
-    cell_area: float  # m² of one global cell
+    surface: np.ndarray  # [n_u, n_lanes] m, heights at u = -_U_BACK + i _DU, lanes across
+    iy: np.ndarray  # [K] int, global rows of the cells under the bucket, ascending in u
+    ix: np.ndarray  # [K] int, their columns
+    u: np.ndarray  # [K] m, cell centres along the heading from the dig point
+    half: float  # m, half a cell's extent along the heading
+    cell_area: float  # m²
 
 
-def _strip(hf: Heightfield, pose, p: SimParams) -> _Strip:
+def _frame(hf: Heightfield, pose, p: SimParams) -> _Frame:
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
-    back, length, half = 0.3, p.reach + p.radius, p.width / 2
-    # Global cells whose centre lies in the bucket's swept rectangle.
-    corners = np.array([[u, v] for u in (-back, length) for v in (-half, half)])
-    wx = x + corners[:, 0] * c - corners[:, 1] * s
-    wy = y + corners[:, 0] * s + corners[:, 1] * c
-    ix0, ix1, iy0, iy1 = _index_box(hf, wx, wy, 0.0)
+    half_w = p.width / 2
+    back, ahead = 0.3, _U_AHEAD
+    corners = np.array([[u, v] for u in (-back, ahead) for v in (-half_w, half_w)])
+    ix0, ix1, iy0, iy1 = _index_box(hf, x + corners[:, 0] * c - corners[:, 1] * s,
+                                    y + corners[:, 0] * s + corners[:, 1] * c, 0.0)
     gy, gx = np.mgrid[iy0:iy1, ix0:ix1]
     dx = hf.origin[0] + gx * hf.cell - x
     dy = hf.origin[1] + gy * hf.cell - y
     u, v = dx * c + dy * s, -dx * s + dy * c
-    keep = (u >= -back) & (u <= length) & (np.abs(v) <= half)
+    keep = (u >= -back) & (u <= ahead) & (np.abs(v) <= half_w)
     order = np.argsort(u[keep], kind="stable")
-    # Lane × bin samples of the surface for the force model only (bilinear, OpenCV).
-    n_bins, n_lanes = int(round((back + length) / 0.1)), int(round(p.width / 0.1))
-    u0, v0 = -back + 0.05, -half + 0.05
-    m = np.array(
-        [
-            [-s, c, (x + u0 * c - v0 * s - hf.origin[0]) / hf.cell],
-            [c, s, (y + u0 * s + v0 * c - hf.origin[1]) / hf.cell],
-        ]
-    ) * np.array([[0.1 / hf.cell] * 2 + [1.0]] * 2)
-    ahead = cv2.warpAffine(
-        hf.z, m, (n_lanes, n_bins), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+    # Lane × bin samples of the surface (bilinear, OpenCV): bucket lanes plus flank lanes.
+    n_lanes = int(round(p.width / _LANE)) + 2 * _N_FLANK
+    n_u = int(round((_U_BACK + _U_AHEAD) / _DU)) + 1
+    u0, v0 = -_U_BACK, -(n_lanes * _LANE) / 2 + _LANE / 2
+    m = np.array([
+        [-s * _LANE, c * _DU, (x + u0 * c - v0 * s - hf.origin[0])],
+        [c * _LANE, s * _DU, (y + u0 * s + v0 * c - hf.origin[1])],
+    ]) / hf.cell
+    surface = cv2.warpAffine(
+        hf.z, m, (n_lanes, n_u), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_CONSTANT, borderValue=0.0,
     ).astype(np.float64)
-    return _Strip(gy[keep][order], gx[keep][order], u[keep][order], ahead, back, hf.cell**2)
+    half = 0.5 * hf.cell * (abs(c) + abs(s))
+    return _Frame(surface, gy[keep][order], gx[keep][order], u[keep][order], half, hf.cell**2)
 
 
 def _index_box(hf: Heightfield, wx, wy, margin: float) -> tuple[int, int, int, int]:
@@ -181,191 +287,99 @@ def _index_box(hf: Heightfield, wx, wy, margin: float) -> tuple[int, int, int, i
     return max(ix0, 0), min(ix1, nx), max(iy0, 0), min(iy1, ny)
 
 
-def _dig_force(row: np.ndarray, z_edge: float, p: SimParams) -> float:
-    """FEE resistance [N] of the soil face ahead of the edge, lane by lane (SPEC §6).
-
-    ``F = γ g N_γ (Σ_lanes Δw d² + κ cot β (d_left³ + d_right³) / 2)``: the
-    Godwin–Spoor crescents add width κ d cot β at each side of the bucket.
-    """
-    d = np.maximum(row - z_edge, 0.0)
-    cot_b = 1.0 / math.tan(math.radians(p.beta_deg))
-    body = 0.1 * float(np.dot(d, d))
-    sides = p.crescent * cot_b * 0.5 * (d[0] ** 3 + d[-1] ** 3)
-    return p.density * mc.G * p.n_gamma * (body + sides)
-
-
 def simulate(
     hf: Heightfield, pose, a_load, *, params: SimParams = DEFAULT_PARAMS, trace: bool = False
 ) -> LoadingResult:
     """One loading at dig pose (x m, y m, θ rad) with controller parameters a_load ∈ [0,1]^4.
 
     ``a_load = [p1, p2, p3, p4]``: boom-lift threshold and reactivity span, bucket-
-    tilt threshold and span, as fractions of the machine's max dig force. Lift rate
-    ∝ clip((F − p1·F_max)/(p2·F_max), 0, 1), tilt rate likewise with p3, p4, so
-    [1, 0, 0.5, 0.5] thrusts deep with no lift and curls once the force passes half
-    of F_max. Deterministic; returns the new heightfield and M, T, W.
+    curl threshold and span, as fractions of the controller's force scale (the
+    firm-floor traction limit). Lift rate ∝ clip((F − p1 F_ref)/((p2 + s₀) F_ref),
+    0, 1), curl likewise with p3, p4, so [1, 0, 0.5, 0.5] thrusts deep with no lift
+    (the sensed force never exceeds the traction) and curls once the force passes
+    half of F_ref. Deterministic; returns the new heightfield and M, T, W.
     """
     p = params
     a = check_action(a_load)
-    # Any pose on the map will do: cut and relaxation are clipped to the map, and the
+    # Any pose on the map will do: cut, apron and settling are clipped to the map, and the
     # world beyond it holds no soil, so nothing is lost at the border.
     pose = check_pose(hf, pose)
-    strip = _strip(hf, pose, p)
+    fr = _frame(hf, pose, p)
+    k = _KERNELS.get(p)
+    if k is None:
+        k = _KERNELS.setdefault(p, p.kernel())
     z = hf.z.astype(np.float64)  # working copy; float64 keeps the volume books exact
-    st = _dig(z, strip, a, p, trace)
-    _settle(z, hf, pose, st, p)
-    new = hf.with_z(z.astype(np.float32))
-    vol_after = new.volume()
-    vol_before = hf.volume()
-    # Casting the relaxed field to float32 moves ~1e-8 m³; book it against the bucket
-    # would hide bugs, so the balance is reported as computed.
+    rows = np.zeros((int(p.t_max / p.dt) + 2 if trace else 0, len(TRACE)))
+    removed, out = dig(fr.surface, -_U_BACK, _DU, fr.u, z[fr.iy, fr.ix], fr.half,
+                       fr.cell_area, controller(a, p), k, rows)
+    z[fr.iy, fr.ix] -= removed
+    t, w, v_b, v_front, v_side, _, s_max = (float(v) for v in out[:7])
+    # Spill: what ran off the heap's sides lands along the path, from the floor in front
+    # of the face into the cut (the apron); the heap pushed ahead of the lip stays where
+    # the bucket left it.
+    half = p.width / 2 + 0.4
+    _deposit(z, hf, pose, v_side, -p.apron_back, max(s_max, 0.0) + 0.3, half)
+    _deposit(z, hf, pose, v_front, s_max - 0.2, s_max + 0.6, p.width / 2)
+    _settle(z, hf, pose, s_max, p)
+    spill = v_front + v_side
+    new = hf.with_z(np.maximum(z, 0.0).astype(np.float32))
     return LoadingResult(
-        heightfield=new,
-        mass=st["volume"] * p.density,
-        time=st["time"],
-        work=st["work"],
-        volume=st["volume"],
-        spilled=st["spilled"],
-        volume_before=vol_before,
-        volume_after=vol_after,
-        trace=st.get("trace"),
+        heightfield=new, mass=v_b * p.density, time=t, work=w, volume=v_b, spilled=spill,
+        volume_before=hf.volume(), volume_after=new.volume(),
+        event=("curl", "stall", "time", "crowd")[int(out[10])],
+        trace={name: rows[: int(out[11]), i].copy() for i, name in enumerate(TRACE)}
+        if trace else None,
     )
 
 
-def _dig(z: np.ndarray, strip: _Strip, a: np.ndarray, p: SimParams, want_trace: bool) -> dict:
-    """Integrate the digging and breakout; removes soil from ``z`` in place."""
-    cell_area = strip.cell_area
-    f_max = p.traction_max
-    lift_thr, lift_span = a[0] * f_max, a[1] * f_max + p.span_min * f_max
-    tilt_thr, tilt_span = a[2] * f_max, a[3] * f_max + p.span_min * f_max
-    a0 = math.radians(p.edge_angle0_deg)
-    curl_max = math.radians(p.curl_max_deg)
-    m_tot = p.mass
-    sp = -p.radius * math.cos(a0)  # pivot along-track so that the edge starts at u = 0
-    zp = -p.radius * math.sin(a0)  # pivot height so that the edge starts on the ground
-    v = thr = phi = t = work = vol = spilled = 0.0
-    passed = 0  # strip cells [0, passed) are behind the edge
-    s_edge_max = 0.0
-    still = 0.0
-    tr = {k: [] for k in ("t", "s", "z", "v", "F", "phi", "V")} if want_trace else None
-    n_bins = strip.ahead.shape[0]
-    while True:
-        ang = a0 + phi
-        se, ze = sp + p.radius * math.cos(ang), zp + p.radius * math.sin(ang)
-        # The face is the first bin of surface samples the edge has not yet passed.
-        k = min(int(math.floor((s_edge_max + strip.back - 0.05) / 0.1)) + 1, n_bins - 1)
-        # Face resistance plus the filling resistance of the soil already in the bucket,
-        # which the incoming soil must push up and back (Zelenin/Hemami-type term).
-        force = _dig_force(strip.ahead[k], ze, p) + p.fill_resistance * p.density * mc.G * vol
-        f_meas = min(force, f_max)
-        lift = p.lift_rate * min(max((f_meas - lift_thr) / lift_span, 0.0), 1.0)
-        tilt = p.tilt_rate * min(max((f_meas - tilt_thr) / tilt_span, 0.0), 1.0)
-        # Traction: full throttle up to the entry speed, adhesion- and power-limited.
-        thr = min(1.0, thr + p.throttle_rate * p.dt)
-        f_trac = thr * min(p.traction_max, p.wheel_power / max(v, 0.1))
-        roll = p.rolling * m_tot * mc.G
-        acc = (f_trac - force - roll) / m_tot
-        if v + acc * p.dt > p.v_dig:  # hold the entry speed rather than accelerate past it
-            f_trac = max(0.0, force + roll + m_tot * (p.v_dig - v) / p.dt)
-            acc = (p.v_dig - v) / p.dt
-        v_new = max(0.0, v + acc * p.dt)
-        if v_new == 0.0:
-            f_trac = min(f_trac, force + roll)  # static: the pile holds the machine
-        # Positive mechanical work: traction, boom lift (bucket + load) and cutting by the
-        # hydraulics (edge motion relative to the machine against the dig force).
-        d_lift, d_phi = lift * p.dt, tilt * p.dt
-        m_lift = p.bucket_mass + vol * p.density
-        dse_rel = p.radius * (math.cos(ang + d_phi) - math.cos(ang))
-        dze = d_lift + p.radius * (math.sin(ang + d_phi) - math.sin(ang))
-        work += f_trac * 0.5 * (v + v_new) * p.dt
-        work += m_lift * mc.G * d_lift + vol * p.density * mc.G * max(dze - d_lift, 0.0)
-        if force > 0:
-            work += force * math.hypot(dse_rel, dze)
-        sp += 0.5 * (v + v_new) * p.dt
-        zp += d_lift
-        phi = min(curl_max, phi + d_phi)
-        v = v_new
-        t += p.dt
-        # Soil the edge has passed under enters the bucket (cut at the edge height).
-        ang = a0 + phi
-        se, ze = sp + p.radius * math.cos(ang), zp + p.radius * math.sin(ang)
-        s_edge_max = max(s_edge_max, se)
-        end = int(np.searchsorted(strip.u, s_edge_max, side="right"))
-        if end > passed:
-            iy, ix = strip.iy[passed:end], strip.ix[passed:end]
-            h = z[iy, ix]
-            # Only the slab between the edge and the top of the bucket's mouth enters;
-            # the overburden above it rides on the bucket and drops back into the cut.
-            cut = np.clip(h - ze, 0.0, p.mouth)
-            z[iy, ix] = h - cut
-            vol += float(cut.sum()) * cell_area
-            passed = end
-        if vol > p.capacity:
-            spilled += _spill(z, strip, passed, s_edge_max, vol - p.capacity, cell_area)
-            vol = p.capacity
-        if tr is not None:
-            for key, val in zip(tr, (t, se, ze, v, force, phi, vol), strict=True):
-                tr[key].append(val)
-        still = still + p.dt if (v == 0.0 and lift == 0.0 and tilt == 0.0) else 0.0
-        done = (
-            vol >= p.capacity * (1 - 1e-9)
-            or phi >= curl_max
-            or s_edge_max >= p.reach
-            or t >= p.t_max
-            or still >= p.t_stall
-        )
-        if done:
-            break
-    t_b, w_b, z_top = _breakout(z, strip, passed, s_edge_max, zp, ze, phi, vol, p)
-    out = {"time": t + t_b, "work": work + w_b, "volume": vol, "spilled": spilled}
-    out.update(s_edge=s_edge_max, z_edge=ze, z_clear=z_top, t_dig=t)
-    if tr is not None:
-        out["trace"] = {k: np.asarray(val) for k, val in tr.items()}
-    return out
+def _deposit(z: np.ndarray, hf: Heightfield, pose, volume: float, lo: float, hi: float,
+             half_w: float) -> None:
+    """Spread ``volume`` m³ over u ∈ [lo, hi], |v| ≤ half_w of the bucket frame, in place.
 
-
-def _spill(z, strip: _Strip, passed: int, s_edge: float, excess: float, cell_area: float) -> float:
-    """Leave ``excess`` m³ on the pile just in front of the lip; returns what was left."""
-    lo = passed
-    hi = int(np.searchsorted(strip.u, s_edge + 0.3, side="right"))
-    if hi <= lo:  # the lip is at the end of the strip: heap onto the last cells passed
-        lo = max(0, passed - 26)
-        hi = passed
-    iy, ix = strip.iy[lo:hi], strip.ix[lo:hi]
-    np.add.at(z, (iy, ix), excess / (len(iy) * cell_area))
-    k = np.floor((strip.u[lo:hi] + strip.back) / 0.1).astype(int)
-    for kk in np.unique(k):
-        if 0 <= kk < strip.ahead.shape[0]:
-            strip.ahead[kk] += excess / (len(iy) * cell_area)
-    return excess
-
-
-def _breakout(z, strip: _Strip, passed: int, s_edge: float, zp, ze, phi, vol, p: SimParams):
-    """Curl to the carry position and lift the edge clear of the soil: (time s, work J, z m)."""
-    lo = int(np.searchsorted(strip.u, s_edge - 0.5))
-    hi = int(np.searchsorted(strip.u, s_edge + 0.3, side="right"))
-    local = z[strip.iy[lo:hi], strip.ix[lo:hi]]
-    z_top = (float(local.max()) if local.size else 0.0) + p.clearance
-    rise = max(0.0, z_top - ze)
-    curl_left = math.radians(p.curl_max_deg) - phi
-    t = max(rise / p.lift_rate, curl_left / p.tilt_rate)
-    a0 = math.radians(p.edge_angle0_deg)
-    curl_rise = p.radius * (math.sin(a0 + math.radians(p.curl_max_deg)) - math.sin(a0 + phi))
-    m_load = vol * p.density
-    w = (p.bucket_mass + m_load) * mc.G * rise + m_load * mc.G * max(curl_rise, 0.0)
-    return t, w, z_top
-
-
-def _settle(z: np.ndarray, hf: Heightfield, pose, st: dict, p: SimParams) -> None:
-    """Relax the disturbed area (the cut plus a margin) to the angle of repose, in place."""
+    A raised-cosine layer in both directions, so the deposit has no edges for the
+    settling to chew on; off the map it falls back to the nearest cell of the pose.
+    """
+    if volume <= 0.0:
+        return
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
-    half = p.width / 2
-    us = (-0.3, st["s_edge"] + 0.3)
-    corners = np.array([[u, v] for u in us for v in (-half, half)])
-    wx = x + corners[:, 0] * c - corners[:, 1] * s
-    wy = y + corners[:, 0] * s + corners[:, 1] * c
-    ix0, ix1, iy0, iy1 = _index_box(hf, wx, wy, p.relax_margin)
-    sub, _ = relax(z[iy0:iy1, ix0:ix1], cell=hf.cell, angle_deg=p.repose_deg)
+    corners = np.array([[u, v] for u in (lo, hi) for v in (-half_w, half_w)])
+    ix0, ix1, iy0, iy1 = _index_box(hf, x + corners[:, 0] * c - corners[:, 1] * s,
+                                    y + corners[:, 0] * s + corners[:, 1] * c, 0.0)
+    gy, gx = np.mgrid[iy0:max(iy1, iy0), ix0:max(ix1, ix0)]
+    dx = hf.origin[0] + gx * hf.cell - x
+    dy = hf.origin[1] + gy * hf.cell - y
+    u, v = dx * c + dy * s, -dx * s + dy * c
+    wu = np.clip((u - lo) / (hi - lo), 0.0, 1.0)
+    wv = np.clip(np.abs(v) / half_w, 0.0, 1.0)
+    weight = np.sin(np.pi * wu) ** 2 * np.cos(0.5 * np.pi * wv) ** 2
+    total = float(weight.sum())
+    if total <= 0.0:
+        iy, ix = _nearest_cell(hf, x, y)
+        z[iy, ix] += volume / hf.cell**2
+        return
+    z[iy0:iy1, ix0:ix1] += weight * (volume / (total * hf.cell**2))
+
+
+def _nearest_cell(hf: Heightfield, x: float, y: float) -> tuple[int, int]:
+    ny, nx = hf.shape
+    ix = min(max(int(round((x - hf.origin[0]) / hf.cell)), 0), nx - 1)
+    iy = min(max(int(round((y - hf.origin[1]) / hf.cell)), 0), ny - 1)
+    return iy, ix
+
+
+def _settle(z: np.ndarray, hf: Heightfield, pose, reach: float, p: SimParams) -> None:
+    """Settle the disturbed area (cut, apron and a margin) at the dynamic repose angle.
+
+    A slope that has just flowed comes to rest below the static angle of repose
+    (the hysteresis of granular avalanches), so dug faces end no steeper than a
+    fresh one.
+    """
+    x, y, th = pose
+    c, s = math.cos(th), math.sin(th)
+    half = p.width / 2 + 0.4
+    corners = np.array([[u, v] for u in (-p.apron_back, reach + 0.3) for v in (-half, half)])
+    ix0, ix1, iy0, iy1 = _index_box(hf, x + corners[:, 0] * c - corners[:, 1] * s,
+                                    y + corners[:, 0] * s + corners[:, 1] * c, p.relax_margin)
+    sub, _ = relax(z[iy0:iy1, ix0:ix1], cell=hf.cell, angle_deg=p.settle_deg)
     z[iy0:iy1, ix0:ix1] = sub
-    st["relaxed_box"] = (iy0, iy1, ix0, ix1)

@@ -59,3 +59,22 @@ def check_out_dir(path, option: str = "--out", *, shown=None) -> None:
     except OSError as exc:
         raise InputError(f"{given}: cannot write in {p}: "
                          f"{exc.strerror or exc}") from None
+
+
+def check_png(plot: str, flag: str, *, example: str) -> None:
+    """Refuse, before any work, a PNG path that cannot be written as given."""
+    from pathlib import Path
+
+    from wlplan.models.errors import InputError
+
+    path = Path(plot)
+    if path.name.lower() == ".png":
+        # no stem, so no suffix: matplotlib would write .png.png and we would report .png
+        raise InputError(f"{flag} {plot}: no file name before .png (e.g. {example})")
+    if path.suffix.lower() != ".png":
+        raise InputError(f"{flag} must name a .png file, got {plot!r}")
+    if path.is_dir():
+        raise InputError(f"{flag} {plot} is a folder; name a .png file")
+    check_out_dir(path.parent, flag, shown=plot)
+    if not path.parent.is_dir():
+        raise InputError(f"{flag} {plot}: folder {path.parent} does not exist")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import math
 
-from wlplan.engine.commands._args import finite_float, pose_from_args
+from wlplan.engine.commands._args import check_png, finite_float, pose_from_args
 from wlplan.engine.commands._piles import add_pile_args, pile_from_args
 
 
@@ -27,6 +27,9 @@ def register(sub) -> None:
         help="a_load in [0,1]^4: lift threshold, lift span, tilt threshold, tilt span",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--plot", metavar="FILE", default=None,
+                   help="write a PNG of the loading: edge path, dig force, lift and curl, "
+                        "fill, and the cut it leaves")
     p.set_defaults(func=run)
 
 
@@ -38,6 +41,8 @@ def run(args) -> int:
 
     hf = pile_from_args(args)
     a = check_action(args.action)
+    if args.plot is not None:
+        check_png(args.plot, "--plot", example="loading.png")
     if args.dig is not None:
         pose = pose_from_args(*args.dig)
     else:
@@ -50,7 +55,7 @@ def run(args) -> int:
             raise InputError(f"candidate {i} does not exist: listup found {len(cands)} "
                              f"(0..{len(cands) - 1})")
         pose = tuple(cands[i])
-    r = simulate(hf, pose, a)
+    r = simulate(hf, pose, a, trace=args.plot is not None)
     out = {
         "pose": {"x_m": pose[0], "y_m": pose[1], "theta_deg": math.degrees(pose[2])},
         "a_load": a.tolist(),
@@ -58,6 +63,7 @@ def run(args) -> int:
         "time_s": r.time,
         "work_J": r.work,
         "load_cost": float(load_cost(r.mass, r.time, r.work)),
+        "ended_by": r.event,
         "volume_m3": {
             "pile_before": r.volume_before,
             "pile_after": r.volume_after,
@@ -66,6 +72,11 @@ def run(args) -> int:
             "balance": r.balance,
         },
     }
+    if args.plot is not None:
+        from wlplan.engine.plots import plot_loading
+
+        plot_loading(hf, pose, a, r, args.plot)
+        out["plot"] = args.plot
     if args.json:
         print(json.dumps(out, allow_nan=False))
         return 0
@@ -79,4 +90,7 @@ def run(args) -> int:
         f"volume    before {r.volume_before:.4f} m3 = after {r.volume_after:.4f} m3 "
         f"+ bucket {r.volume:.4f} m3  (balance {r.balance:+.2e} m3, spilled {r.spilled:.3f} m3)"
     )
+    print(f"dig ended by {r.event}")
+    if args.plot is not None:
+        print(f"plot written to {args.plot}")
     return 0

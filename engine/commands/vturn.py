@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from wlplan.engine.commands._args import finite_float, pose_from_args
+from wlplan.engine.commands._args import check_png, finite_float, pose_from_args
 
 
 def register(subparsers) -> None:
@@ -34,7 +34,7 @@ def run(args: argparse.Namespace) -> int:
     if args.mass < 0:
         raise InputError(f"--mass must be >= 0 tonnes, got {args.mass}")
     if args.plot is not None:
-        _check_plot(args.plot)
+        check_png(args.plot, "--plot", example="vturn.png")
     pose = pose_from_args(*args.dig)
     mass = args.mass * 1000.0
     table = VTurnTable.open_or_build()
@@ -49,26 +49,6 @@ def run(args: argparse.Namespace) -> int:
     else:
         _print_table(result)
     return 0
-
-
-def _check_plot(plot: str) -> None:
-    """Refuse, before any work, a --plot that cannot be written as given."""
-    from pathlib import Path
-
-    from wlplan.engine.commands._args import check_out_dir
-    from wlplan.models.errors import InputError
-
-    path = Path(plot)
-    if path.name.lower() == ".png":
-        # no stem, so no suffix: matplotlib would write .png.png and we would report .png
-        raise InputError(f"--plot {plot}: no file name before .png (e.g. vturn.png)")
-    if path.suffix.lower() != ".png":
-        raise InputError(f"--plot must name a .png file, got {plot!r}")
-    if path.is_dir():
-        raise InputError(f"--plot {plot} is a folder; name a .png file")
-    check_out_dir(path.parent, "--plot", shown=plot)
-    if not path.parent.is_dir():
-        raise InputError(f"--plot {plot}: folder {path.parent} does not exist")
 
 
 def _result(args, direct, looked: dict) -> dict:
