@@ -227,8 +227,10 @@ def plot_loading(before: Heightfield, pose, a_load, result, path: Path, *, param
     ax = fig.add_subplot(grid[0, 1])
     ax.plot(tr["t"], tr["force"] / 1e3, label="soil resistance")
     ax.plot(tr["t"], tr["traction"] / 1e3, label="tractive force")
-    for value, label, style in ((p.f_ref, "F_ref (traction limit, heaped)", ":"),
-                                (thr[0], "lift threshold", "--"), (thr[2], "curl threshold", "-.")):
+    ax.plot(tr["t"], tr["traction_limit"] / 1e3, ":", color="0.4", lw=1,
+            label="traction limit (ground)")
+    for value, label, style in ((thr[0], "lift threshold", "--"),
+                                (thr[2], "curl threshold", "-.")):
         ax.axhline(value / 1e3, ls=style, color="0.4", lw=1, label=label)
     ax.set(xlabel="time [s]", ylabel="force [kN]", title="dig force and the machine's limits")
     ax.legend(fontsize=7)

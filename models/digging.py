@@ -27,7 +27,7 @@ from wlplan.models.jit import jit
 
 # Trace columns (one row per step; see Kernel.trace): the loading's time series.
 TRACE = ("t", "s_edge", "z_edge", "v", "force", "traction", "lift", "curl", "phi", "volume",
-         "p_trac", "p_hyd")
+         "p_trac", "p_hyd", "traction_limit")
 
 
 class Kernel(NamedTuple):
@@ -238,7 +238,7 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
     threshold, curl span [N] (models.simulator.controller). trace [R, len(TRACE)]: filled row
     by row while it has room (pass shape [0, n] for none). Results: time s, work J,
     bucket m³, front heap m³, side spill m³, intake m³, edge reach m, edge height m,
-    dig time s, steps, end event (0 curl, 1 stall, 2 time limit, 3 crowd limit), trace rows.
+    dig time s, steps, end event (0 curl, 1 stall, 2 time limit), trace rows.
     """
     removed = np.zeros(cell_u.shape[0])
     cum = np.zeros(64)  # scratch for the surcharge integral (_resistance)
@@ -256,6 +256,7 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
     steps = 0
     rows = 0
     event = 2
+    held = False
     lift_thr, lift_span, curl_thr, curl_span = ctrl[0], ctrl[1], ctrl[2], ctrl[3]
     while True:
         ang = k.a0 + phi
@@ -302,6 +303,9 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
         if v + acc * k.dt > k.v_dig:  # hold the entry speed rather than accelerate past it
             f = max(0.0, res + roll + m_tot * (k.v_dig - v) / k.dt)
             acc = (k.v_dig - v) / k.dt
+        if held:  # at the crowd limit the auto-dig stops pushing and holds the machine
+            f = 0.0
+            acc = 0.0
         p_trac = engine_power(f, v, k.v_couple, k.stall_ratio, k.coupling, k.gear_eff)
         moving = v + acc * k.dt > 0.0
         # The dig force the controller senses is what the soil takes: its resistance while
@@ -315,6 +319,10 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
         # machine does not (the breakout finishes it faster).
         motion = v / k.v_dig + zdot / k.lift_rate + wdot / k.curl_rate
         still = max(1.0 - motion / k.motion_ref, 0.0)
+        # Deep enough: over the last half metre before its crowd limit the supervisor
+        # counts the dig as done as it would a held machine, so reaching the limit ends
+        # it the way a stall does.
+        still = max(still, _smoothstep((se - k.crowd_max + 0.5) / 0.5))
         d_stall = still - stall / k.stall_tau
         # End events within the step (curl complete, stall, time limit): the step is cut
         # short at the first of them.
@@ -328,9 +336,10 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
             event = 1
         # The edge's speed along the pile (travel plus the curl's own swing of the edge).
         s_rate = v + acc * 0.5 * h - k.radius * math.sin(ang) * wdot
-        if s_rate > 0.0 and se + s_rate * h >= k.crowd_max:
+        reach_limit = False
+        if not held and v > 0.0 and s_rate > 0.0 and se + s_rate * h >= k.crowd_max:
             h = max((k.crowd_max - se) / s_rate, 0.0)
-            event = 3
+            reach_limit = True
         if t + h >= k.t_max:
             h = k.t_max - t
             event = 2
@@ -343,6 +352,9 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
         z_p += zdot * h
         phi = min(phi + wdot * h, k.curl_max)
         v = v_new
+        if reach_limit:  # from now on the machine is held at its crowd limit
+            held = True
+            v = 0.0
         stall += d_stall * h
         t += h
         steps += 1
@@ -401,7 +413,7 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
         v_b = min(total, cap)
         v_f = total - v_b
         if rows < trace.shape[0]:
-            vals = (t, se2, ze2, v, res, f, zdot, wdot, phi, v_b, p_trac, p_hyd)
+            vals = (t, se2, ze2, v, res, f, zdot, wdot, phi, v_b, p_trac, p_hyd, f_adh)
             for c in range(len(vals)):
                 trace[rows, c] = vals[c]
             rows += 1

@@ -7,6 +7,12 @@ column parity) in which no cell appears twice, so every update is a paired
 −f / +f move and the total volume is conserved to rounding. Sweeping the sets in
 turn is Gauss–Seidel-like and converges in tens of sweeps, where the usual
 "every cell sends 1/8 of its excess at once" scheme needs hundreds.
+
+:func:`settle` adds the hysteresis of granular slopes: soil that is moving
+(cells a loading changed, and every cell an avalanche reaches) comes to rest
+at the lower dynamic angle, while soil at rest holds up to the static angle of
+repose, so a disturbance settles locally instead of flattening everything
+within reach that stands between the two angles.
 """
 
 from __future__ import annotations
@@ -59,7 +65,43 @@ def relax(
     if min(z.shape) < 2:
         return z, 0
     tan = math.tan(math.radians(angle_deg))
-    return z, int(_relax_compiled(z, cell, tan, tol, omega, max_sweeps))
+    mobile = np.ones(z.shape, dtype=np.uint8)
+    return z, int(_relax_compiled(z, mobile, cell, tan, tan, tol, omega, max_sweeps))
+
+
+def settle(
+    z: np.ndarray,
+    mobile: np.ndarray,
+    *,
+    cell: float,
+    static_deg: float = REPOSE_ANGLE_DEG,
+    dynamic_deg: float,
+    tol: float = 1e-3,
+    omega: float = 1.8,
+    max_sweeps: int = 2000,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Relax ``z`` [ny, nx] m with hysteresis; returns (z, mobile, sweeps).
+
+    A neighbour pair with a moving cell (``mobile`` [ny, nx] bool, True where the
+    soil was disturbed) may stand at most at ``dynamic_deg``; a pair of cells at
+    rest at ``static_deg``. Cells that exchange soil become moving. Conserves
+    volume as :func:`relax` does; both paths visit the same pairs in the same order.
+    """
+    if not 1.0 <= omega < 2.0:
+        raise ValueError(f"omega must be in [1, 2), got {omega}")
+    z = np.array(z, dtype=np.float64)
+    m = np.array(mobile, dtype=np.uint8)
+    if z.shape != m.shape:
+        raise ValueError(f"mobile {m.shape} must match z {z.shape}")
+    if min(z.shape) < 2:
+        return z, m.astype(bool), 0
+    t_dyn = math.tan(math.radians(dynamic_deg))
+    t_stat = math.tan(math.radians(static_deg))
+    if _relax_compiled is None:
+        n = _relax_numpy_kernel(z, m, cell, t_stat, t_dyn, tol, omega, max_sweeps)
+    else:
+        n = int(_relax_compiled(z, m, cell, t_stat, t_dyn, tol, omega, max_sweeps))
+    return z, m.astype(bool), n
 
 
 def relax_numpy(
@@ -76,18 +118,27 @@ def relax_numpy(
     if min(z.shape) < 2:
         return z, 0
     tan = math.tan(math.radians(angle_deg))
+    mobile = np.ones(z.shape, dtype=np.uint8)
+    return z, _relax_numpy_kernel(z, mobile, cell, tan, tan, tol, omega, max_sweeps)
+
+
+def _relax_numpy_kernel(z, mobile, cell, t_stat, t_dyn, tol, omega, max_sweeps) -> int:
+    """Relax z in place (mobile updated in place); returns the sweeps used."""
     ny, nx = z.shape
     box = (0, ny, 0, nx)  # rows/cols still active; shrinks to the collapsing front
     for sweep in range(1, max_sweeps + 1):
         y0, y1, x0, x1 = box
         view = z[y0:y1, x0:x1]
+        mview = mobile[y0:y1, x0:x1]
         before = view.copy()
         worst = 0.0
         for direction in ("E", "N", "NE", "NW"):
             for parity in (0, 1):
                 a, b, dist = _pairs(view, direction, parity)
+                ma, mb, _ = _pairs(mview, direction, parity)
                 diff = a - b
-                excess = np.abs(diff) - dist * cell * tan
+                thr = np.where((ma | mb) != 0, t_dyn, t_stat) * (dist * cell)
+                excess = np.abs(diff) - thr
                 m = float(excess.max(initial=0.0))
                 if m <= 0.0:
                     continue
@@ -95,8 +146,11 @@ def relax_numpy(
                 f = np.copysign(np.maximum(excess, 0.0) * (0.5 * omega), diff)
                 a -= f
                 b += f
+                moved = (excess > 0.0).astype(np.uint8)
+                ma |= moved
+                mb |= moved
         if worst <= tol:
-            return z, sweep
+            return sweep
         rows = np.flatnonzero((view != before).any(axis=1))
         cols = np.flatnonzero((view != before).any(axis=0))
         # Only pairs touching a changed cell can gain excess, and within one sweep a
@@ -109,7 +163,7 @@ def relax_numpy(
             max(x0 + int(cols[0]) - 10, 0) & ~1,
             min(x0 + int(cols[-1]) + 11, nx),
         )
-    return z, max_sweeps
+    return max_sweeps
 
 
 def max_slope(z: np.ndarray, *, cell: float) -> np.ndarray:
@@ -138,7 +192,7 @@ def _compile():
         return None
 
     @numba.njit(cache=True)
-    def kernel(z, cell, tan, tol, omega, max_sweeps):  # pragma: no cover - compiled
+    def kernel(z, mobile, cell, t_stat, t_dyn, tol, omega, max_sweeps):  # pragma: no cover
         ny, nx = z.shape
         half = 0.5 * omega
         # Active box [y0, y1) × [x0, x1), shrunk to the collapsing front after each
@@ -150,7 +204,7 @@ def _compile():
             for d in range(4):  # E, N, NE, NW as in _pairs
                 di = 0 if d == 0 else 1
                 dj = 1 if d == 0 else (0 if d == 1 else (1 if d == 2 else -1))
-                thr = cell * tan * (1.0 if d < 2 else math.sqrt(2.0))
+                scale = cell * (1.0 if d < 2 else math.sqrt(2.0))
                 for p in range(2):
                     if d == 0:
                         i0, i1, istep, j0, j1, jstep = y0, y1, 1, x0 + p, x1 - 1, 2
@@ -162,12 +216,15 @@ def _compile():
                     for i in range(i0, i1, istep):
                         for j in range(j0, j1, jstep):
                             diff = z[i, j] - z[i + di, j + dj]
-                            e = abs(diff) - thr
+                            moving = mobile[i, j] != 0 or mobile[i + di, j + dj] != 0
+                            e = abs(diff) - (t_dyn if moving else t_stat) * scale
                             if e > 0.0:
                                 worst = max(worst, e)
                                 f = math.copysign(e * half, diff)
                                 z[i, j] -= f
                                 z[i + di, j + dj] += f
+                                mobile[i, j] = 1
+                                mobile[i + di, j + dj] = 1
                                 r0 = min(r0, i)
                                 r1 = max(r1, i + di)
                                 c0 = min(c0, min(j, j + dj))

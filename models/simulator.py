@@ -29,7 +29,7 @@ from wlplan.models import machine as mc
 from wlplan.models.digging import TRACE, Kernel, dig
 from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield, check_pose
-from wlplan.models.repose import relax
+from wlplan.models.repose import settle
 
 # Part of every identity computed from the simulator's answers (datasets, world models,
 # search keys, results), so nothing computed against another version is reused.
@@ -116,11 +116,11 @@ class SimParams:
     # run
     dt: float = 0.02  # s, integration step
     t_max: float = 25.0  # s, digging time limit
-    crowd_max: float = 6.0  # m, deepest the edge may go past the dig point (auto-dig limit)
+    crowd_max: float = 6.0  # m, deepest the edge goes past the dig point (auto-dig holds there)
     stall_tau: float = 2.0  # s, stall supervisor time constant
     stall_end: float = 0.7  # -, supervisor level ending the dig (≈ 1.2 s of full stall)
     motion_ref: float = 0.25  # -, v/v_dig + lift/max + curl/max below which it counts as held
-    apron_back: float = 1.2  # m, spill lands on the floor up to this far before the dig point
+    apron_back: float = 0.8  # m, spill lands on the floor up to this far before the dig point
     relax_margin: float = 2.0  # m around the cut that the settling may change
     n_gamma: float = field(init=False)  # FEE factor at the optimal failure angle
     beta_deg: float = field(init=False)  # failure-plane angle, deg
@@ -195,7 +195,7 @@ class LoadingResult:
     spilled: float  # m³ taken in but not retained: the apron and the heap left at the lip
     volume_before: float  # m³ of soil on the map before
     volume_after: float  # m³ after
-    event: str = "curl"  # what ended the dig: "curl" (carry), "stall", "time", "crowd"
+    event: str = "curl"  # what ended the dig: "curl" (carry attitude), "stall", "time"
     trace: dict | None = None  # per-step time series (models.digging.TRACE) when asked for
 
     @property
@@ -315,18 +315,18 @@ def simulate(
     z[fr.iy, fr.ix] -= removed
     t, w, v_b, v_front, v_side, _, s_max = (float(v) for v in out[:7])
     # Spill: what ran off the heap's sides lands along the path, from the floor in front
-    # of the face into the cut (the apron); the heap pushed ahead of the lip stays where
-    # the bucket left it.
+    # of the face into the cut (the apron); the heap pushed ahead of the lip falls back
+    # onto the cut floor behind it as the bucket withdraws.
     half = p.width / 2 + 0.4
-    _deposit(z, hf, pose, v_side, -p.apron_back, max(s_max, 0.0) + 0.3, half)
-    _deposit(z, hf, pose, v_front, s_max - 0.2, s_max + 0.6, p.width / 2)
+    _deposit(z, hf, pose, v_side, -p.apron_back, max(s_max, 0.3), half)
+    _deposit(z, hf, pose, v_front, max(s_max - 0.8, 0.0), max(s_max, 0.3), p.width / 2)
     _settle(z, hf, pose, s_max, p)
     spill = v_front + v_side
     new = hf.with_z(np.maximum(z, 0.0).astype(np.float32))
     return LoadingResult(
         heightfield=new, mass=v_b * p.density, time=t, work=w, volume=v_b, spilled=spill,
         volume_before=hf.volume(), volume_after=new.volume(),
-        event=("curl", "stall", "time", "crowd")[int(out[10])],
+        event=("curl", "stall", "time")[int(out[10])],
         trace={name: rows[: int(out[11]), i].copy() for i, name in enumerate(TRACE)}
         if trace else None,
     )
@@ -369,17 +369,22 @@ def _nearest_cell(hf: Heightfield, x: float, y: float) -> tuple[int, int]:
 
 
 def _settle(z: np.ndarray, hf: Heightfield, pose, reach: float, p: SimParams) -> None:
-    """Settle the disturbed area (cut, apron and a margin) at the dynamic repose angle.
+    """Settle the disturbed area in place (granular hysteresis, models.repose.settle).
 
-    A slope that has just flowed comes to rest below the static angle of repose
-    (the hysteresis of granular avalanches), so dug faces end no steeper than a
-    fresh one.
+    The soil the loading moved (the cut, the spill) and whatever an avalanche from it
+    reaches comes to rest at the dynamic angle; soil at rest holds up to the static
+    angle of repose. So dug faces end no steeper than a fresh one, and the settling
+    stays where the loading disturbed the pile. The box is the cut, the apron and a
+    margin the avalanches may reach.
     """
     x, y, th = pose
     c, s = math.cos(th), math.sin(th)
     half = p.width / 2 + 0.4
-    corners = np.array([[u, v] for u in (-p.apron_back, reach + 0.3) for v in (-half, half)])
+    corners = np.array([[u, v] for u in (-p.apron_back, reach + 0.6) for v in (-half, half)])
     ix0, ix1, iy0, iy1 = _index_box(hf, x + corners[:, 0] * c - corners[:, 1] * s,
                                     y + corners[:, 0] * s + corners[:, 1] * c, p.relax_margin)
-    sub, _ = relax(z[iy0:iy1, ix0:ix1], cell=hf.cell, angle_deg=p.settle_deg)
-    z[iy0:iy1, ix0:ix1] = sub
+    sub = z[iy0:iy1, ix0:ix1]
+    moved = sub != hf.z[iy0:iy1, ix0:ix1]
+    out, _, _ = settle(sub, moved, cell=hf.cell, static_deg=p.repose_deg,
+                       dynamic_deg=p.settle_deg)
+    z[iy0:iy1, ix0:ix1] = out

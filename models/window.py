@@ -7,10 +7,11 @@ local ``u = -back + (i + 0.5)·cell`` (forward) and ``v = -side/2 + (j + 0.5)·c
 
 Where the dig point sits:
 
-* Φ window (52×52 over 5.2 m): ``back = 1.2 m``, so the dig point is on the
-  boundary between rows 11 and 12, and between columns 25 and 26 (centred
-  across). The window reaches 4.0 m into the pile: the bucket's cut (≤ 3 m) and
-  the slope that collapses into it.
+* Φ window (52×52 over 5.2 m): ``back = 0.8 m``, so the dig point is on the
+  boundary between rows 7 and 8, and between columns 25 and 26 (centred
+  across). The window reaches 4.4 m into the pile: the bucket's cut (the
+  simulator's auto-dig crowds at most 4.2 m) and the slope that settles into
+  it, and 0.8 m back over the apron the spill leaves in front of the face.
 * ψ window (36×36 over 3.6 m): ``back = 0.6 m``, the dig point between rows 5
   and 6 and between columns 17 and 18; the window reaches 3.0 m ahead, the
   soil the bucket can reach.
@@ -39,7 +40,7 @@ class WindowSpec:
         return self.side / self.n
 
 
-PHI_WINDOW = WindowSpec(n=52, side=5.2, back=1.2)  # pile-state predictor Φ
+PHI_WINDOW = WindowSpec(n=52, side=5.2, back=0.8)  # pile-state predictor Φ
 PSI_WINDOW = WindowSpec(n=36, side=3.6, back=0.6)  # performance predictor ψ
 
 

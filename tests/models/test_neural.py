@@ -150,4 +150,7 @@ def test_dataset_holds_chained_loadings(tiny_data):
     assert d["step"].max() == 19 and (d["pile"] >= 100).all()
     assert ((d["a_load"] >= 0) & (d["a_load"] <= 1)).all()
     removed = (d["h_phi"] - d["h_phi_after"]).sum((1, 2)) * 0.01
-    assert np.corrcoef(removed, d["mtw"][:, 0])[0, 1] > 0.8  # the window holds the dig
+    # the window holds the dig: at a fresh face it loses what the bucket holds (the spill
+    # stays in it); a deep cut into a dug face can reach past its far edge
+    err = np.abs(removed * 1727.0 - d["mtw"][:, 0]) / np.maximum(d["mtw"][:, 0], 100.0)
+    assert (err[d["step"] == 0] < 0.02).all() and np.median(err) < 0.15

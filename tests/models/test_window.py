@@ -16,11 +16,11 @@ def test_window_shapes_and_dig_point_location(pile):
     assert w.shape == (52, 52)
     assert cutout(pile, (x, y, th), PSI_WINDOW).shape == (36, 36)
     # Behind the dig point is ground, ahead of it the face rises (rows run forward).
-    assert w[:10, 20:32].max() < 0.05
+    assert w[:6, 20:32].max() < 0.05
     assert w[40:, 20:32].mean() > 1.0
-    # The dig point sits between rows 11 and 12: row 12 is 0.05 m ahead of it.
-    assert abs(w[12, 25] - pile.z[int(round((y + 0.05 - pile.origin[1]) / 0.1)),
-                                 int(round((x - pile.origin[0]) / 0.1))]) < 0.08
+    # The dig point sits between rows 7 and 8: row 8 is 0.05 m ahead of it.
+    assert abs(w[8, 25] - pile.z[int(round((y + 0.05 - pile.origin[1]) / 0.1)),
+                                int(round((x - pile.origin[0]) / 0.1))]) < 0.08
 
 
 @pytest.mark.parametrize("spec", [PHI_WINDOW, PSI_WINDOW], ids=["phi", "psi"])
