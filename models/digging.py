@@ -54,7 +54,6 @@ class Kernel(NamedTuple):
     lift_rate: float  # m/s, most boom lift the controller commands while digging
     raise_rate: float  # m/s, boom raise speed at breakout (loaded, full flow)
     curl_rate: float  # rad/s, pump-flow limit of the curl
-    curl_base: float  # -, share of the curl rate the controller always commands
     tau_force: float  # s, low-pass of the measured dig force
     mass: float  # kg, machine
     bucket_mass: float  # kg lifted by the boom besides the load
@@ -278,7 +277,8 @@ def dig(s, u0, du, cell_u, cell_h, cell_half, cell_area, ctrl, k, trace):
         # Controller: lift and curl rates from the sensed (filtered) dig force.
         c_lift = min(max((f_filt - lift_thr) / lift_span, 0.0), 1.0)
         c_curl = min(max((f_filt - curl_thr) / curl_span, 0.0), 1.0)
-        c_curl = k.curl_base + (1.0 - k.curl_base) * c_curl if phi < k.curl_max else 0.0
+        if phi >= k.curl_max:
+            c_curl = 0.0
         zdot = k.lift_rate * c_lift
         wdot = k.curl_rate * c_curl
         # Hydraulic power: against the soil along the edge's motion relative to the machine,

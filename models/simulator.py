@@ -111,7 +111,6 @@ class SimParams:
     curl_hi: float = 0.5  # -, curl threshold at p3 = 1
     span_lo: float = 0.5  # -, reactivity span at p2 (p4) = 0: the valves' proportional band
     span_hi: float = 1.0  # -, reactivity span at p2 (p4) = 1
-    curl_base: float = 0.0  # -, share of the curl rate commanded whatever the force
     force_filter: float = 0.2  # s, low-pass time constant of the sensed dig force
     # run
     dt: float = 0.02  # s, integration step
@@ -159,7 +158,6 @@ class SimParams:
             n_flank=_N_FLANK, radius=self.radius, a0=math.radians(self.edge_angle0_deg),
             mouth=self.mouth, curl_max=math.radians(self.curl_max_deg),
             lift_rate=self.lift_rate, raise_rate=self.raise_rate, curl_rate=self.curl_rate,
-            curl_base=self.curl_base,
             tau_force=self.force_filter, mass=self.mass,
             bucket_mass=self.bucket_mass, load_arm=self.load_arm, mu_firm=self.traction_firm,
             mu_loose=self.traction_loose, rr_firm=self.rolling, rr_loose=self.rolling_loose,
