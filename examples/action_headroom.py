@@ -92,7 +92,10 @@ def main(argv=None) -> int:
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    _, states = _fresh(args.poses, args.seed, 10)
+    from wlplan.models.dataset import ACTIONS_PER_POSE
+
+    # eval-model's fresh samples come as poses × actions: the same poses
+    _, states = _fresh(args.poses * ACTIONS_PER_POSE, args.seed, 10)
     jobs = [(i, hf, pose, args.samples, args.seed) for i, (hf, pose) in enumerate(states)]
     with ProcessPoolExecutor(args.workers) as ex:
         rows = list(tqdm(ex.map(_pose, jobs), total=len(jobs), desc="poses", file=sys.stderr))

@@ -1,14 +1,19 @@
-"""Training data for the world model: random loadings from the reference simulator (§4.1).
+"""Training data for the world model: loadings from the reference simulator (§4.1).
 
 Each *pile episode* starts from a seeded reference pile and runs a chain of
-random loadings (pose drawn from ``listup``, ``a_load`` uniform on ``[0,1]^4``);
-every loading of the chain is one sample, so the model sees fresh faces (step 0)
-as well as faces already dug out by up to ``n - 1`` earlier loadings.
+``chain`` random loadings (pose drawn from ``listup`` and jittered, ``a_load``
+uniform on ``[0,1]^4``), each from the pile the previous one left. At
+``poses`` of the chain's steps (always the first, the fresh face, and others up
+to ``chain − 1`` earlier loadings deep) the pose is loaded with several actions
+from the same pile: the initial guess, two near it and the rest uniform. So ψ
+sees what the action does with the face held fixed, and Φ sees fresh and dug
+faces. Samples of one pose share (pile, step).
 
 :func:`sample_episode` is pure (seeds in, arrays out). :func:`generate` is the
 edge: it runs episodes in worker processes on all cores and writes each into its
 own chunk of a Zarr store, then ticks the episode off in a ``done`` array, so a
-rerun after an interruption only computes the episodes not yet ticked off.
+rerun after an interruption only computes the episodes not yet ticked off. The
+store records the simulator's version; :func:`load` refuses another's.
 """
 
 from __future__ import annotations
@@ -23,11 +28,14 @@ import numpy as np
 from wlplan.models.errors import InputError
 from wlplan.models.listup import listup
 from wlplan.models.pile import reference_pile
-from wlplan.models.simulator import simulate
+from wlplan.models.simulator import A_LOAD_INITIAL, SIM_VERSION, simulate
 from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout
 
-LOADINGS_PER_PILE = 31  # samples per episode: piles changed by 0–30 earlier loadings
-FIRST_TRAIN_PILE = 100  # training piles are seeds 100, 101, ...; 0–9 stay unseen
+CHAIN = 30  # loadings per pile episode: poses on faces dug by 0–29 earlier loadings
+ACTIONS_PER_POSE = 5  # initial guess, two within ±NEAR of it, the rest uniform
+SAMPLES_PER_PILE = 50  # 10 poses × 5 actions
+NEAR = 0.15  # a-units, half-width of the box of actions near the initial guess
+FIRST_TRAIN_PILE = 100  # training piles are seeds 100, 101, ...; 0–99 stay unseen
 POSE_JITTER = (0.15, math.radians(5.0))  # m, rad: uniform ± around a listup pose
 MAX_WORKERS_PER_CPU = 4  # more processes than this only cost memory and PIDs
 
@@ -40,7 +48,7 @@ FIELDS = {
     "mtw": ((3,), "float64"),  # M kg, T s, W J
     "pose": ((3,), "float64"),
     "pile": ((), "int64"),  # pile seed: the unit of the train/val/test split
-    "step": ((), "int64"),  # earlier loadings on this pile
+    "step": ((), "int64"),  # earlier loadings on this pile; (pile, step) is one pose
 }
 
 
@@ -51,15 +59,28 @@ class DatasetSpec:
     samples: int  # total loadings
     seed: int  # seeds the poses and actions of every episode
     first_pile: int = FIRST_TRAIN_PILE  # pile seed of episode 0
-    per_pile: int = LOADINGS_PER_PILE  # loadings per episode (= Zarr chunk length)
+    per_pile: int = SAMPLES_PER_PILE  # samples per episode (= Zarr chunk length)
+    actions: int = ACTIONS_PER_POSE  # actions loaded at each sampled pose
+    chain: int = CHAIN  # loadings in an episode's chain
 
     def __post_init__(self) -> None:
         if self.samples < 1:
             raise InputError(f"samples must be at least 1, got {self.samples}")
         if self.per_pile < 1:
-            raise InputError(f"loadings per pile must be at least 1, got {self.per_pile}")
+            raise InputError(f"samples per pile must be at least 1, got {self.per_pile}")
+        if self.actions < 1:
+            raise InputError(f"actions per pose must be at least 1, got {self.actions}")
+        if self.poses > self.chain:
+            raise InputError(f"{self.per_pile} samples per pile at {self.actions} actions "
+                             f"per pose need {self.poses} poses, more than the chain's "
+                             f"{self.chain} loadings")
         if self.seed < 0 or self.first_pile < 0:
             raise InputError("seeds must be non-negative")
+
+    @property
+    def poses(self) -> int:
+        """Sampled poses per episode."""
+        return -(-self.per_pile // self.actions)
 
     @property
     def episodes(self) -> int:
@@ -69,14 +90,62 @@ class DatasetSpec:
         """Sample rows [start, stop) of episode ``e``."""
         return e * self.per_pile, min((e + 1) * self.per_pile, self.samples)
 
+    def attrs(self) -> dict:
+        """The store attributes that identify this dataset."""
+        return {"samples": self.samples, "seed": self.seed, "first_pile": self.first_pile,
+                "per_pile": self.per_pile, "actions": self.actions, "chain": self.chain,
+                "simulator": SIM_VERSION}
+
+
+def pose_actions(rng: np.random.Generator, n: int) -> np.ndarray:
+    """[n, 4] actions for one pose: the initial guess, two within ±NEAR of it, then uniform."""
+    a0 = np.asarray(A_LOAD_INITIAL, dtype=np.float64)
+    out = [a0]
+    for k in range(1, n):
+        if k < 3:
+            out.append(np.clip(a0 + rng.uniform(-NEAR, NEAR, 4), 0.0, 1.0))
+        else:
+            out.append(rng.uniform(0.0, 1.0, 4))
+    return np.array(out[:n])
+
+
+def random_poses(pile_seed: int, *, rng_seed: int, chain: int, poses: int, actions: int,
+                 jitter: bool = True):
+    """Yield ``(step, pile, pose [3], actions [A, 4], results [A])`` at ``poses`` of a chain.
+
+    Deterministic for its arguments. The chain's ``chain`` loadings each start from
+    the pile the previous one left, at a jittered ``listup`` candidate with a
+    uniform random action; the sampled steps are the first (a fresh face) and
+    ``poses − 1`` others drawn without replacement. Should the dig region run out
+    of edge, the whole edge is used.
+    """
+    rng = np.random.default_rng([rng_seed, pile_seed])
+    sampled = set([0, *(1 + rng.choice(chain - 1, size=poses - 1, replace=False))]
+                  if poses > 1 else [0])
+    hf = reference_pile(pile_seed)
+    for step in range(chain):
+        cands = listup(hf)
+        if len(cands) == 0:
+            cands = listup(hf, region=None)
+        pose = cands[rng.integers(len(cands))].copy()
+        if jitter:
+            pose[:2] += rng.uniform(-POSE_JITTER[0], POSE_JITTER[0], 2)
+            pose[2] += rng.uniform(-POSE_JITTER[1], POSE_JITTER[1])
+        advance = rng.uniform(0.0, 1.0, 4)
+        if step in sampled:
+            acts = pose_actions(rng, actions)
+            results = [simulate(hf, pose, a) for a in acts]
+            yield step, hf, pose, acts, results
+        if step == max(sampled):
+            return
+        hf = simulate(hf, pose, advance).heightfield
+
 
 def random_loadings(pile_seed: int, *, rng_seed: int, n: int, jitter: bool = True):
     """Yield ``n`` chained random loadings ``(pile before, pose [3], a_load [4], result)``.
 
-    Deterministic for (pile_seed, rng_seed, n). Poses are ``listup`` candidates in
-    the dig region, jittered by ±POSE_JITTER so the model does not depend on the
-    exact edge detection; should the dig region run out of edge, the whole edge
-    is used. Each loading starts from the pile the previous one left.
+    One uniform action per pose, each loading from the pile the previous one left
+    (the open-loop rollouts and benchmarks use it).
     """
     rng = np.random.default_rng([rng_seed, pile_seed])
     hf = reference_pile(pile_seed)
@@ -94,25 +163,34 @@ def random_loadings(pile_seed: int, *, rng_seed: int, n: int, jitter: bool = Tru
         hf = r.heightfield
 
 
-def sample_episode(pile_seed: int, *, rng_seed: int, n: int, jitter: bool = True) -> dict:
-    """The :func:`random_loadings` of one pile as sample arrays [n, ...] per FIELDS."""
-    out = {k: np.zeros((n, *shape), dtype) for k, (shape, dtype) in FIELDS.items()}
-    loadings = random_loadings(pile_seed, rng_seed=rng_seed, n=n, jitter=jitter)
-    for k, (hf, pose, a, r) in enumerate(loadings):
-        out["h_phi"][k] = cutout(hf, pose, PHI_WINDOW)
-        out["h_phi_after"][k] = cutout(r.heightfield, pose, PHI_WINDOW)
-        out["h_psi"][k] = cutout(hf, pose, PSI_WINDOW)
-        out["a_load"][k] = a
-        out["mtw"][k] = (r.mass, r.time, r.work)
-        out["pose"][k] = pose
-        out["pile"][k] = pile_seed
-        out["step"][k] = k
-    return out
+def samples_of(pile_seed: int, rows) -> dict:
+    """Sample arrays [n, ...] per FIELDS from ``random_poses`` rows."""
+    out = {k: [] for k in FIELDS}
+    for step, hf, pose, acts, results in rows:
+        h_phi, h_psi = cutout(hf, pose, PHI_WINDOW), cutout(hf, pose, PSI_WINDOW)
+        for a, r in zip(acts, results, strict=True):
+            for name, v in (("h_phi", h_phi), ("h_phi_after", cutout(r.heightfield, pose,
+                                                                      PHI_WINDOW)),
+                            ("h_psi", h_psi), ("a_load", a), ("mtw", (r.mass, r.time, r.work)),
+                            ("pose", pose), ("pile", pile_seed), ("step", step)):
+                out[name].append(v)
+    return {k: np.asarray(v, dtype=FIELDS[k][1]).reshape(-1, *FIELDS[k][0])
+            for k, v in out.items()}
+
+
+def sample_episode(pile_seed: int, *, rng_seed: int, n: int, actions: int = ACTIONS_PER_POSE,
+                   chain: int = CHAIN, jitter: bool = True) -> dict:
+    """The first ``n`` samples of one pile's episode as sample arrays [n, ...] per FIELDS."""
+    poses = -(-n // actions)
+    rows = random_poses(pile_seed, rng_seed=rng_seed, chain=chain, poses=poses,
+                        actions=actions, jitter=jitter)
+    return {k: v[:n] for k, v in samples_of(pile_seed, rows).items()}
 
 
 def _episode(spec: DatasetSpec, e: int) -> tuple[int, dict]:
     a, b = spec.rows(e)
-    return e, sample_episode(spec.first_pile + e, rng_seed=spec.seed, n=b - a)
+    return e, sample_episode(spec.first_pile + e, rng_seed=spec.seed, n=b - a,
+                             actions=spec.actions, chain=spec.chain)
 
 
 def _one_line(exc: Exception) -> str:
@@ -181,8 +259,7 @@ def _open_store(path: Path, spec: DatasetSpec):
     any array is unticked, to be recomputed (the data are seeded, so that
     restores exactly what was lost).
     """
-    want = {"samples": spec.samples, "seed": spec.seed, "first_pile": spec.first_pile,
-            "per_pile": spec.per_pile}
+    want = spec.attrs()
     if path.is_dir() and not any(path.iterdir()):
         return _create_store(path, spec, want), np.zeros(spec.episodes, bool)
     if path.exists() or path.is_symlink():
@@ -232,7 +309,7 @@ def _resume_store(path: Path, spec: DatasetSpec, want: dict):
         raise foreign from None
     except Exception as exc:  # broken zarr.json, unreadable folder
         raise InputError(f"{path}: cannot read the Zarr store ({_one_line(exc)})") from None
-    if None in have.values():
+    if have.get("samples") is None or have.get("seed") is None:
         raise foreign
     if have != want:
         raise InputError(f"{path} holds a different dataset {have}; asked for {want}")
@@ -305,6 +382,10 @@ def load(path) -> dict:
         g.attrs.get("per_pile")
     except Exception as exc:  # not a Zarr group, or a damaged one
         raise InputError(f"{path} is not a readable Zarr store ({_one_line(exc)})") from None
+    made = g.attrs.get("simulator")
+    if made != SIM_VERSION:
+        raise InputError(f"{path} was made with simulator {made or 'sim-1'}, this is "
+                         f"{SIM_VERSION}: regenerate it with `wlplan dataset`")
     _check_arrays(g, path)
     done = _read(g["done"], path, "done")
     if not done.all():

@@ -38,10 +38,10 @@ WEIGHTS_FILES = (CONFIG_FILE, PHI_FILE, PSI_FILE, LOG_FILE)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """One ``wlplan train`` run; saved next to the weights (``out`` in LOG_FILE, the rest in
-    CONFIG_FILE)."""
+    """One ``wlplan train`` run; saved next to the weights (``data`` and ``out`` in LOG_FILE,
+    the rest in CONFIG_FILE)."""
 
-    data: str  # path of the Zarr dataset
+    data: str  # path of the Zarr dataset (in LOG_FILE; its attributes in CONFIG_FILE)
     out: str  # folder for phi.pt, psi.pt, world_model.json, train_log.json
     seed: int = 0  # split, initialisation and batch order
     val_fraction: float = 0.1  # of the piles
@@ -211,10 +211,13 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
 
     test = {k: v[masks["test"]] for k, v in d.items()}
     train_config = _jsonable(asdict(cfg))
-    run_log = {"out": train_config.pop("out"),
+    # Where the data and the weights lie is not what the model is: the identity hashes
+    # the dataset's own attributes (seed, sizes, simulator version) instead.
+    run_log = {"out": train_config.pop("out"), "data": train_config.pop("data"),
                "seconds": {"psi": psi_fit.pop("seconds"), "phi": phi_fit.pop("seconds")}}
     report = {
         "train_config": train_config,
+        "dataset": dataset_attrs(cfg.data),
         "samples": {k: int(v.sum()) for k, v in masks.items()},
         "piles": {k: sorted(int(p) for p in np.unique(d["pile"][v])) for k, v in masks.items()},
         "params": {"phi": n_params(phi), "psi": n_params(psi)},
@@ -223,6 +226,13 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
     }
     save(cfg.out, phi, psi, report, log=run_log)
     return report
+
+
+def dataset_attrs(path) -> dict:
+    """The attributes a dataset store records about itself (models.dataset)."""
+    import zarr
+
+    return {k: v for k, v in zarr.open_group(str(path), mode="r").attrs.items()}
 
 
 def _jsonable(x):
@@ -275,11 +285,44 @@ def accuracy(phi: Phi, psi: Psi, d: dict, *, density: float = SOIL_DENSITY) -> d
     return {
         "n": int(len(a)),
         "psi_rel_error": {"M": float(rel[0]), "T": float(rel[1]), "W": float(rel[2])},
+        "psi_action_rank": action_rank(mtw, d),
         **phi_figures(after, "phi_"),
         "phi_cell_mean_abs_change_m": float(np.abs(dz_true).mean()),
         **phi_figures(raw, "phi_raw_"),
         "phi_psi_mass_gap": float(relative_error(rem_raw * density, mtw[:, 0])),
     }
+
+
+def action_rank(mtw_pred: np.ndarray, d: dict) -> dict:
+    """ψ's sense of the action: per pose (samples sharing pile and step, at least 3
+    actions), the rank correlation (Spearman) between predicted and executed wᵀP_load
+    across its actions, averaged over the poses."""
+    from wlplan.models.scenario import load_cost
+
+    pred = load_cost(mtw_pred[:, 0], mtw_pred[:, 1], mtw_pred[:, 2])
+    true = load_cost(d["mtw"][:, 0], d["mtw"][:, 1], d["mtw"][:, 2])
+    keys = np.asarray(d["pile"], np.int64) * 1000 + np.asarray(d["step"], np.int64)
+    rhos = []
+    for k in np.unique(keys):
+        rows = np.flatnonzero(keys == k)
+        if len(rows) < 3:
+            continue
+        rp, rt = _ranks(pred[rows]), _ranks(true[rows])
+        if rp.std() > 0 and rt.std() > 0:
+            rhos.append(float(np.corrcoef(rp, rt)[0, 1]))
+    return {"poses": len(rhos), "mean": float(np.mean(rhos)) if rhos else float("nan")}
+
+
+def _ranks(x: np.ndarray) -> np.ndarray:
+    """Ranks 0..n-1 of x (ties share their mean rank)."""
+    order = np.argsort(x, kind="stable")
+    r = np.empty(len(x))
+    r[order] = np.arange(len(x))
+    for v in np.unique(x):
+        tie = x == v
+        if tie.sum() > 1:
+            r[tie] = r[tie].mean()
+    return r
 
 
 def check_out(out) -> None:

@@ -1,10 +1,14 @@
 """``wlplan eval-model``: the neural world model's accuracy on fresh simulator loadings.
 
 Fresh means piles never used in training: pile seeds ``1_000_000 + 1000·S + k``
-for ``--seed S`` (training uses seeds from 100 up, the evaluation piles are
-0–9). Three checks, as in docs/world-model.md: ψ and Φ accuracy on random
-loadings; the optimal action of Eq. (10), executed in the simulator, against the
-initial guess; and an open-loop Φ rollout beside the simulator.
+for ``--seed S`` (training uses seeds from 100 up, 0–99 are kept for
+evaluation). The fresh loadings are drawn as the training data are: poses on
+fresh and dug faces, each loaded with several actions (models.dataset). Four
+checks, as in docs/world-model.md: ψ and Φ accuracy; ψ's sense of the action
+(rank correlation across the actions of one pose); the optimal action of
+Eq. (10), executed in the simulator, against the initial guess and against the
+simulator's own ceiling (the best of 40 executed actions around it); and an
+open-loop Φ rollout beside the simulator.
 """
 
 from __future__ import annotations
@@ -13,14 +17,16 @@ import json
 from pathlib import Path
 
 EVAL_PILE_BASE = 1_000_000
-NEIGHBOUR_STEP = 0.02  # a-units: the simulator-side headroom check of the optimal action
+CEILING_SAMPLES = 40  # executed actions per pose for the simulator's own ceiling
+CEILING_RADIUS = 0.3  # a-units: they are uniform in a₀ ± this, clipped to [0, 1]⁴
 
 
 def register(sub) -> None:
     p = sub.add_parser("eval-model", help="accuracy of the world model on fresh loadings")
     p.add_argument("--samples", type=int, default=200, help="fresh random loadings")
     p.add_argument("--seed", type=int, default=0, help="seeds the fresh piles and actions")
-    p.add_argument("--per-pile", type=int, default=10, help="chained loadings per fresh pile")
+    p.add_argument("--per-pile", type=int, default=10,
+                   help="samples per fresh pile (poses × actions, as the training data)")
     p.add_argument("--rollout", type=int, default=15, metavar="STEPS",
                    help="open-loop Φ rollout length from a fresh pile (0: none)")
     p.add_argument("--weights", type=Path, default=None, help="weights folder (default: shipped)")
@@ -54,7 +60,7 @@ def run(args) -> int:
     samples, states = _fresh(args.samples, args.seed, args.per_pile, bar=bar)
     out = {"weights": model.identity, "seed": args.seed, "samples": args.samples,
            "accuracy": _accuracy(model, samples),
-           "optimal_action": _action_check(model, states, bar=bar)}
+           "optimal_action": _action_check(model, states, seed=args.seed, bar=bar)}
     if test is not None:
         out["test_accuracy"] = _accuracy(model, test)
     if args.rollout:
@@ -78,28 +84,24 @@ def _nan_to_none(v):
 
 
 def _fresh(n: int, seed: int, per_pile: int, *, bar=None):
-    """Sample arrays (dataset FIELDS) and the (pile, pose) states of n fresh loadings.
+    """Sample arrays (dataset FIELDS) of n fresh loadings and the (pile, pose) of each pose.
 
-    ``bar``: a tqdm-like wrapper for the loop over piles (progress), or None."""
+    Drawn as the training data are (models.dataset.random_poses): per pile a chain,
+    poses on its fresh and dug faces, several actions per pose. ``bar``: a tqdm-like
+    wrapper for the loop over piles (progress), or None."""
     import numpy as np
-    from wlplan.models.dataset import FIELDS, random_loadings
-    from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout
+    from wlplan.models.dataset import ACTIONS_PER_POSE, CHAIN, FIELDS, random_poses, samples_of
 
-    d = {k: [] for k in FIELDS}
-    states = []
+    parts, states = [], []
     piles = range(-(-n // per_pile))
     for e in (piles if bar is None else bar(piles, desc="fresh loadings", unit="pile")):
         k = min(per_pile, n - e * per_pile)
         pile = EVAL_PILE_BASE + 1000 * seed + e
-        for step, (hf, pose, a, r) in enumerate(random_loadings(pile, rng_seed=seed, n=k)):
-            for name, v in (("h_phi", cutout(hf, pose, PHI_WINDOW)),
-                            ("h_phi_after", cutout(r.heightfield, pose, PHI_WINDOW)),
-                            ("h_psi", cutout(hf, pose, PSI_WINDOW)), ("a_load", a),
-                            ("mtw", (r.mass, r.time, r.work)), ("pose", pose),
-                            ("pile", pile), ("step", step)):
-                d[name].append(v)
-            states.append((hf, pose))
-    return {k: np.asarray(v, dtype=FIELDS[k][1]) for k, v in d.items()}, states
+        rows = list(random_poses(pile, rng_seed=seed, chain=CHAIN,
+                                 poses=-(-k // ACTIONS_PER_POSE), actions=ACTIONS_PER_POSE))
+        parts.append({key: v[:k] for key, v in samples_of(pile, rows).items()})
+        states += [(hf, pose) for _, hf, pose, _, _ in rows][: -(-k // ACTIONS_PER_POSE)]
+    return {k: np.concatenate([p[k] for p in parts]).astype(FIELDS[k][1]) for k in FIELDS}, states
 
 
 def _test_split(data: Path, weights) -> dict:
@@ -129,8 +131,10 @@ def _accuracy(model, samples) -> dict:
     return accuracy(model.phi, model.psi, samples)
 
 
-def _action_check(model, states, *, bar=None) -> dict:
-    """Executed wᵀP_load of the optimised action vs the initial guess, same (pile, pose)."""
+def _action_check(model, states, *, seed: int, bar=None) -> dict:
+    """Executed wᵀP_load of the optimised action vs the initial guess, same (pile, pose),
+    and the simulator's own ceiling there: the best of CEILING_SAMPLES executed actions
+    uniform in a₀ ± CEILING_RADIUS (as examples/action_headroom.py draws them)."""
     import numpy as np
     from wlplan.models.scenario import load_cost
     from wlplan.models.simulator import A_LOAD_INITIAL, simulate
@@ -138,27 +142,28 @@ def _action_check(model, states, *, bar=None) -> dict:
     piles, poses = [s[0] for s in states], np.array([s[1] for s in states])
     plan = model.plan_loads(piles, poses)
     a0 = np.asarray(A_LOAD_INITIAL, dtype=float)
-    # The simulator's own headroom for a local descent: does any action one small step
-    # (NEIGHBOUR_STEP along one parameter) from the initial guess execute better?
-    neighbours = [np.clip(a0 + sign * NEIGHBOUR_STEP * np.eye(4)[k], 0.0, 1.0)
-                  for k in range(4) for sign in (-1.0, 1.0)]
-    neighbours = [a for a in neighbours if not np.allclose(a, a0)]
-    opt, init, pred_err, headroom = [], [], [], []
+    rng = np.random.default_rng([seed, 7])
+    opt, init, best, pred_err = [], [], [], []
     rows = zip(piles, poses, plan.a_load, plan.mass, strict=True)
-    if bar is not None:  # 10 simulated loadings per sample: most of the command's time
-        rows = bar(rows, total=len(piles), desc="action check", unit="sample")
+    if bar is not None:  # 42 simulated loadings per pose: most of the command's time
+        rows = bar(rows, total=len(piles), desc="action check", unit="pose")
     for hf, pose, a, m in rows:
         r_opt, r_init = simulate(hf, pose, a), simulate(hf, pose, a0)
         opt.append(float(load_cost(r_opt.mass, r_opt.time, r_opt.work)))
         init.append(float(load_cost(r_init.mass, r_init.time, r_init.work)))
         pred_err.append(abs(m - r_opt.mass) / max(r_opt.mass, 1.0))
-        near = [simulate(hf, pose, b) for b in neighbours]
-        headroom.append(min(float(load_cost(r.mass, r.time, r.work)) for r in near) < init[-1])
-    opt, init = np.array(opt), np.array(init)
+        box = np.clip(a0 + rng.uniform(-CEILING_RADIUS, CEILING_RADIUS,
+                                       (CEILING_SAMPLES, 4)), 0.0, 1.0)
+        best.append(min(float(load_cost(r.mass, r.time, r.work))
+                        for r in (simulate(hf, pose, b) for b in box)))
+    opt, init, best = np.array(opt), np.array(init), np.array(best)
     return {"n": len(opt), "beats_initial": float(np.mean(opt < init)),
-            "neighbour_beats_initial": float(np.mean(headroom)),
+            "ceiling_beats_initial": float(np.mean(best < init)),
             "not_worse": float(np.mean(opt <= init + 1e-9)),
+            "mean_gain": float(np.mean((init - opt) / init)),
+            "ceiling_mean_gain": float(np.mean((init - np.minimum(best, init)) / init)),
             "mean_cost_optimal": float(opt.mean()), "mean_cost_initial": float(init.mean()),
+            "mean_cost_ceiling": float(best.mean()),
             "predicted_cost_optimal": float(plan.cost().mean()),
             "mass_rel_error_at_optimum": float(np.mean(pred_err))}
 
@@ -210,10 +215,12 @@ def _print(out: dict) -> None:
         if key in out:
             _print_accuracy(out[key], what)
     print(f"optimal action       beats [1, 0, 0.5, 0.5] in the simulator on "
-          f"{act['beats_initial']:.0%} of {act['n']} poses "
-          f"(w'P {act['mean_cost_optimal']:.3f} vs {act['mean_cost_initial']:.3f}); "
-          f"a simulator neighbour ({NEIGHBOUR_STEP} along one parameter) beats it on "
-          f"{act['neighbour_beats_initial']:.0%}")
+          f"{act['beats_initial']:.0%} of {act['n']} poses, mean gain "
+          f"{act['mean_gain']:+.2%} (w'P {act['mean_cost_optimal']:.3f} vs "
+          f"{act['mean_cost_initial']:.3f})")
+    print(f"  simulator ceiling  the best of {CEILING_SAMPLES} executed actions in "
+          f"a0 ± {CEILING_RADIUS} beats it on {act['ceiling_beats_initial']:.0%}, mean gain "
+          f"{act['ceiling_mean_gain']:+.2%}")
     if "rollout" in out:
         ro = out["rollout"]
         print(f"rollout (pile {ro['pile_seed']}): step  MAE cm  removed sim/model m3  slope excess")
@@ -229,6 +236,9 @@ def _print_accuracy(acc: dict, what: str) -> None:
     print(f"  phi relative error   window volume {acc['phi_rel_error_window_volume']:.2%}   "
           f"removed volume {acc['phi_rel_error_removed_volume']:.2%} "
           f"(phi alone, before the mass balance: {acc['phi_raw_rel_error_removed_volume']:.2%})")
+    rank = acc["psi_action_rank"]
+    print(f"  psi action sense     rank correlation with the executed w'P across the "
+          f"actions of a pose {rank['mean']:.2f} (mean of {rank['poses']} poses)")
     print(f"  phi height change    cell MAE {acc['phi_cell_mae_m'] * 100:.2f} cm "
           f"({acc['phi_cell_mae_changed_m'] * 100:.2f} cm on changed cells; "
           f"mean |change| {acc['phi_cell_mean_abs_change_m'] * 100:.2f} cm)")
