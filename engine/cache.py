@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 from wlplan.engine.search import Candidates, Settings
+from wlplan.models.atomic import write_text
+from wlplan.models.digest import digest
 
 log = logging.getLogger(__name__)
 
@@ -141,15 +143,12 @@ def _entry_digest(hf) -> str:
 
 
 def eval_key(state: str, model_id: str, vturn_id: str, settings: Settings) -> str:
-    text = repr((CACHE_FORMAT, "eval", state, model_id, vturn_id, settings))
-    return hashlib.sha256(text.encode()).hexdigest()
+    return digest(repr((CACHE_FORMAT, "eval", state, model_id, vturn_id, settings)))
 
 
 def expand_key(state: str, model_id: str, pose: np.ndarray, a_load: np.ndarray) -> str:
-    h = hashlib.sha256(repr((CACHE_FORMAT, "expand", state, model_id)).encode())
-    h.update(np.asarray(pose, np.float64).tobytes())
-    h.update(np.asarray(a_load, np.float64).tobytes())
-    return h.hexdigest()
+    return digest(repr((CACHE_FORMAT, "expand", state, model_id)),
+                  np.asarray(pose, np.float64), np.asarray(a_load, np.float64))
 
 
 def pack(c: Candidates) -> np.ndarray:
@@ -587,9 +586,8 @@ def prune(path: Path, max_bytes: int) -> tuple[int, int]:
             removed += 1
         if gone:
             index = {k: e for k, e in index.items() if e["s"] not in gone}
-            tmp = path / "index.jsonl.tmp"
-            tmp.write_text("".join(json.dumps(e) + "\n" for e in index.values()))
-            os.replace(tmp, path / "index.jsonl")
+            write_text(path / "index.jsonl", "".join(json.dumps(e) + "\n"
+                                                     for e in index.values()))
     return removed, disk_usage(path)
 
 

@@ -6,7 +6,6 @@ import contextlib
 import json
 import math
 import os
-import secrets
 import shutil
 import tempfile
 import time
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from wlplan.engine.execute import Executed
 from wlplan.engine.search import Plan
+from wlplan.models.atomic import atomic_path, write_text
 from wlplan.models.scenario import DUMP_TIME
 from wlplan.models.simulator import SIM_VERSION
 
@@ -99,27 +99,14 @@ def write_json(path: Path, data: dict) -> None:
         text = json.dumps(data, indent=1, allow_nan=False)
     except ValueError as exc:
         raise ValueError(f"{path} not written: {exc}") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # not mkstemp: its files are 0600, and os.replace would keep that mode; os.open
-    # applies the umask like every other output
-    tmp = path.with_name(f"{path.name}.{secrets.token_hex(8)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_text(path, text)
 
 
 def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float) -> None:
     """Per-cycle heightfields [N+1, ny, nx] float32 into a Zarr store, written atomically."""
     import zarr
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=path.name, suffix=".tmp"))
-    try:
+    with atomic_path(path, folder=True) as tmp:
         root = zarr.open_group(str(tmp), mode="w")
         for name, states in arrays.items():
             z = np.stack([h.z for h in states]).astype(np.float32)
@@ -127,30 +114,6 @@ def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float)
                                   chunks=(1, *z.shape[1:]))
             a[...] = z
             a.attrs.update({"origin": list(origin), "cell_m": cell, "axis0": "cycle (0 = H_1)"})
-        _replace_dir(tmp, path)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-
-
-def _replace_dir(new: Path, path: Path) -> None:
-    """Move folder ``new`` to ``path``, replacing what is there; on failure ``path`` is kept.
-
-    A folder cannot be renamed over a non-empty one, and rmtree-then-rename would
-    leave nothing at ``path`` if the rename failed: move the old one aside first.
-    """
-    old = path.with_name(f".{path.name}.old-{secrets.token_hex(4)}")
-    had = os.path.lexists(path)
-    if had:
-        os.replace(path, old)
-    try:
-        os.replace(new, path)
-    except BaseException:
-        if had:
-            os.replace(old, path)
-        raise
-    if had:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def check_search_outputs(out: Path) -> None:
@@ -208,11 +171,11 @@ STALE_S = 3600.0  # a staging or set-aside folder this old belongs to no running
 
 
 def _remove_stale(out: Path) -> None:
-    """Staging and set-aside folders a killed write left in ``out`` (hidden, never read
-    as results). Only old ones: another process may be writing into ``out`` now, and
-    its folders live for seconds."""
+    """Staging, temporary and set-aside folders a killed write left in ``out`` (hidden,
+    never read as results). Only old ones: another process may be writing into ``out``
+    now, and its folders live for seconds."""
     now = time.time()
-    for p in [*out.glob(".staging-*.tmp"), *out.glob(".*.old-*")]:
+    for p in [*out.glob(".*.tmp"), *out.glob(".*.old-*")]:
         try:
             if p.is_dir() and now - p.stat().st_mtime > STALE_S:
                 shutil.rmtree(p, ignore_errors=True)

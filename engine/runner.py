@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import os
@@ -22,6 +21,7 @@ from wlplan.engine.results import (
 )
 from wlplan.engine.scenario import vturn_table_for
 from wlplan.engine.search import plan
+from wlplan.models.digest import spec_digest
 from wlplan.models.simulator import SIM_VERSION
 
 log = logging.getLogger(__name__)
@@ -204,7 +204,7 @@ def search_key(spec, hf, model_id: str, vturn_id: str, *, plots: bool) -> str:
             "pile_state": state_hash(hf), "strategy": spec.strategy, "depth": spec.depth,
             "closed_loop": spec.closed_loop, "save_piles": spec.save_piles, "plots": plots,
             "model": model_id, "vturn": vturn_id, "simulator": SIM_VERSION}
-    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
+    return spec_digest(what)
 
 
 def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:

@@ -25,11 +25,8 @@ for the defaults at ``models/data/vturn_table.zarr``.
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
 import os
-import shutil
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -38,6 +35,8 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from wlplan.models.atomic import atomic_path
+from wlplan.models.digest import spec_digest
 from wlplan.models.errors import InputError
 from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE
 from wlplan.models.vturn import (
@@ -132,8 +131,7 @@ def table_hash(params: VTurnParams, grid: TableGrid, dump_pose) -> str:
         "grid": grid.as_dict(),
         "dump_pose": [float(v) for v in dump_pose],
     }
-    text = json.dumps(spec, sort_keys=True, allow_nan=False)  # floats print as exact reprs
-    return hashlib.sha256(text.encode()).hexdigest()
+    return spec_digest(spec)  # floats print as exact reprs
 
 
 @dataclass(frozen=True)
@@ -296,36 +294,23 @@ class VTurnTable:
         """Write the store atomically: build in a sibling temp dir, then rename into place."""
         import zarr
 
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-        shutil.rmtree(tmp, ignore_errors=True)
-        root = zarr.open_group(str(tmp), mode="w")
-        for name in _ARRAYS:
-            data = getattr(self, name)
-            root.create_array(name, shape=data.shape, dtype=data.dtype)[...] = data
-        for name in ("x", "y", "theta", "mass"):  # axes, for readers without this code
-            axis = np.asarray(getattr(self.grid, name))
-            root.create_array(f"axis_{name}", shape=axis.shape, dtype=axis.dtype)[...] = axis
-        # the hash goes in last, so a half-written store never looks current
-        root.attrs.update({**self.attrs, "params": params.as_dict(),
-                           "grid": self.grid.as_dict(), "dump_pose": list(dump_pose),
-                           "format": TABLE_FORMAT})
-        root.attrs["param_hash"] = self.param_hash
-        _replace_dir(tmp, path)
+        with atomic_path(Path(path), folder=True) as tmp:
+            root = zarr.open_group(str(tmp), mode="w")
+            for name in _ARRAYS:
+                data = getattr(self, name)
+                root.create_array(name, shape=data.shape, dtype=data.dtype)[...] = data
+            for name in ("x", "y", "theta", "mass"):  # axes, for readers without this code
+                axis = np.asarray(getattr(self.grid, name))
+                root.create_array(f"axis_{name}", shape=axis.shape, dtype=axis.dtype)[...] = axis
+            # the hash goes in last, so a half-written store never looks current
+            root.attrs.update({**self.attrs, "params": params.as_dict(),
+                               "grid": self.grid.as_dict(), "dump_pose": list(dump_pose),
+                               "format": TABLE_FORMAT})
+            root.attrs["param_hash"] = self.param_hash
 
 
 _ARRAYS = ("t1", "w1", "t2", "w2", "switch", "lengths", "branch_objective", "branch_legs",
            "leg_time", "leg_work")
-
-
-def _replace_dir(tmp: Path, path: Path) -> None:
-    """Move tmp to path; a directory cannot be renamed over a non-empty one, so swap."""
-    old = path.with_name(f".{path.name}.old-{os.getpid()}")
-    if path.exists():
-        os.replace(path, old)
-    os.replace(tmp, path)
-    shutil.rmtree(old, ignore_errors=True)
 
 
 def _check_shapes(table: VTurnTable, path) -> None:

@@ -16,11 +16,9 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    import os
-    import secrets
-
     from wlplan.engine.commands._args import check_out_dir
     from wlplan.engine.plots import plot_pile
+    from wlplan.models.atomic import atomic_path
     from wlplan.models.errors import InputError
     from wlplan.models.listup import listup
     from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE
@@ -35,13 +33,9 @@ def run(args) -> int:
     name = f"seed {args.seed}" if args.pile is None else (
         str(args.pile) + (f" {args.array}" if args.array else "")
         + (f"[{args.index}]" if args.index is not None else ""))
-    # drawn beside it and renamed: a failed render leaves an existing PNG as it was
-    tmp = args.out.with_name(f".{args.out.name}.{secrets.token_hex(4)}.png")
-    try:
+    # a failed render leaves an existing PNG as it was
+    with atomic_path(args.out) as tmp:
         plot_pile(hf, tmp, region=DIG_REGION, receiver=RECEIVER_POSE, candidates=cands,
                   title=f"pile {name}: {hf.volume():.1f} m3 of soil, {len(cands)} candidates")
-        os.replace(tmp, args.out)
-    finally:
-        tmp.unlink(missing_ok=True)
     print(f"wrote {args.out} ({len(cands)} listup candidates)")
     return 0
