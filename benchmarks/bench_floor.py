@@ -88,7 +88,8 @@ def _first_decision_agrees(hf, model, table, args, first) -> bool:
     """The serial evaluator's first decision for this search equals cycle 1 of ``first``."""
     import numpy as np
     from wlplan.engine.evaluators import SerialEvaluator, run
-    from wlplan.engine.search import Settings, decide
+    from wlplan.engine.search import decide
+    from wlplan.models.candidates import Settings
 
     dec = run(decide(hf, strategy="tree", depth=args.depth, remaining=args.horizon,
                      settings=Settings()), SerialEvaluator(model, table))
@@ -126,7 +127,8 @@ def main(argv=None) -> int:
     import torch
     from wlplan.engine.evaluators import BatchedEvaluator, run
     from wlplan.engine.runner import load_model
-    from wlplan.engine.search import Settings, plan
+    from wlplan.engine.search import plan
+    from wlplan.models.candidates import Settings
     from wlplan.models.pile import reference_pile
     from wlplan.models.vturn_table import VTurnTable
 

@@ -27,7 +27,8 @@ def main(argv=None) -> int:
     import torch
     from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
     from wlplan.engine.runner import load_model
-    from wlplan.engine.search import Settings, decide
+    from wlplan.engine.search import decide
+    from wlplan.models.candidates import Settings
     from wlplan.models.pile import reference_pile
     from wlplan.models.vturn_table import VTurnTable
     from wlplan.models.world_model import OracleWorldModel

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from wlplan.engine.search import Candidates, Settings
 from wlplan.models.atomic import write_text
+from wlplan.models.candidates import ROW, Candidates, Settings
 from wlplan.models.digest import digest
 
 log = logging.getLogger(__name__)
@@ -151,16 +151,6 @@ def expand_key(state: str, model_id: str, pose: np.ndarray, a_load: np.ndarray) 
                   np.asarray(pose, np.float64), np.asarray(a_load, np.float64))
 
 
-def pack(c: Candidates) -> np.ndarray:
-    """Candidates as one [I, 14] float64 array: pose, a_load, load M/T/W, V-turn t1 w1 t2 w2."""
-    return np.concatenate([c.poses, c.a_load, c.load, c.vturn], axis=1).astype(np.float64)
-
-
-def unpack(a: np.ndarray) -> Candidates:
-    a = np.asarray(a, np.float64).reshape(-1, 14)
-    return Candidates(a[:, 0:3].copy(), a[:, 3:7].copy(), a[:, 7:10].copy(), a[:, 10:14].copy())
-
-
 @dataclass
 class CacheStats:
     hits_memory: int = 0
@@ -213,10 +203,10 @@ class StateCache:
 
     def get_eval(self, key: str) -> Candidates | None:
         hit = self._get("evals", key)
-        return None if hit is None else unpack(hit[0])
+        return None if hit is None else Candidates.from_rows(hit[0])
 
     def put_eval(self, key: str, c: Candidates) -> None:
-        self._put("evals", key, pack(c), {})
+        self._put("evals", key, c.to_rows(), {})
 
     def get_child(self, key: str, like) -> object | None:
         """The cached child heightfield (on the grid of ``like``), or None."""
@@ -402,9 +392,9 @@ class StateCache:
             arr[...] = stack
             spans = [(i, i + 1) for i in range(len(items))]
         else:
-            rows = np.concatenate([d for _, d, _ in items]).reshape(-1, 14)
+            rows = np.concatenate([d for _, d, _ in items]).reshape(-1, ROW)
             arr = node.create_array(name, shape=rows.shape, dtype=rows.dtype,
-                                    chunks=(max(len(rows), 1), 14))
+                                    chunks=(max(len(rows), 1), ROW))
             arr[...] = rows
             at, spans = 0, []
             for _, d, _ in items:

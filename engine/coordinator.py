@@ -20,17 +20,14 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
-from wlplan.engine.cache import StateCache, eval_key, expand_key, state_hash, unpack
+from wlplan.engine.cache import StateCache, eval_key, expand_key, state_hash
 from wlplan.engine.evaluators import Counters
-from wlplan.engine.search import Evaluate, Expand, Settings
+from wlplan.engine.search import Evaluate, Expand
+from wlplan.models.candidates import Candidates, Settings
 from wlplan.models.heightfield import Heightfield
 from wlplan.workers import evaluation
 
 log = logging.getLogger(__name__)
-
-
-def _settings_kw(s: Settings) -> dict:
-    return dict(weights=s.weights, norm=s.norm, region=s.region, fixed_action=s.fixed_action)
 
 
 class LocalBackend:
@@ -48,7 +45,7 @@ class LocalBackend:
         return 1
 
     def evaluate(self, batches: list[tuple[list, Settings]]) -> list[list[np.ndarray]]:
-        return [evaluation.evaluate_states(self.model, self.vturn, states, **_settings_kw(s))
+        return [evaluation.evaluate_states(self.model, self.vturn, states, s)
                 for states, s in batches]
 
     def expand(self, batches: list[tuple[list, np.ndarray, np.ndarray]]) -> list[list]:
@@ -80,7 +77,7 @@ class RayBackend:
 
     def evaluate(self, batches):
         return "evaluate", batches, [
-            self.pool.submit("evaluate", *self._put(states), _settings_kw(s))
+            self.pool.submit("evaluate", *self._put(states), s)
             for states, s in batches]
 
     def expand(self, batches):
@@ -304,7 +301,7 @@ class Coordinator:
         owners, pending = sent
         for chunk, rows in zip(owners, self.backend.gather(pending), strict=True):
             for (k, _, label), r in zip(chunk, rows, strict=True):
-                c = unpack(r)
+                c = Candidates.from_rows(r)
                 out[k] = c
                 self.cache.put_eval(k, c)
                 self._landed(k, c)

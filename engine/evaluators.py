@@ -17,8 +17,9 @@ from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
-from wlplan.engine.cache import state_hash, unpack
-from wlplan.engine.search import Candidates, Evaluate, Expand
+from wlplan.engine.cache import state_hash
+from wlplan.engine.search import Evaluate, Expand
+from wlplan.models.candidates import ROW, Candidates
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.world_model import WorldModel
 from wlplan.workers.evaluation import candidate_poses, evaluate_states, expand_states, predict
@@ -61,12 +62,11 @@ class SerialEvaluator:
         s, out = req.settings, []
         for hf in req.states:
             poses = self.candidates(hf, s.region, self.vturn)
-            rows = [predict(self.model, self.vturn, [hf], poses[i : i + 1], weights=s.weights,
-                            norm=s.norm, fixed_action=s.fixed_action)
+            rows = [predict(self.model, self.vturn, [hf], poses[i : i + 1], s)
                     for i in range(len(poses))]
             self.counters.requested += len(poses)
             self.counters.computed += len(poses)
-            out.append(unpack(np.concatenate(rows + [np.zeros((0, 14))])))
+            out.append(Candidates.from_rows(np.concatenate(rows + [np.zeros((0, ROW))])))
         return out
 
     def expand(self, req: Expand) -> list[Heightfield]:
@@ -90,12 +90,10 @@ class BatchedEvaluator(SerialEvaluator):
         for k, h in zip(keys, req.states, strict=True):
             if k not in self._evals and k not in todo:
                 todo[k] = h
-        s = req.settings
-        rows = evaluate_states(self.model, self.vturn, list(todo.values()), weights=s.weights,
-                               norm=s.norm, region=s.region, fixed_action=s.fixed_action,
+        rows = evaluate_states(self.model, self.vturn, list(todo.values()), req.settings,
                                candidates=self.candidates)
         for k, r in zip(todo, rows, strict=True):
-            self._evals[k] = unpack(r)
+            self._evals[k] = Candidates.from_rows(r)
             self.counters.computed += len(r)
         out = [self._evals[k] for k in keys]
         self.counters.requested += sum(len(c) for c in out)

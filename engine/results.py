@@ -15,7 +15,7 @@ import numpy as np
 from wlplan.engine.execute import Executed
 from wlplan.engine.search import Plan
 from wlplan.models.atomic import atomic_path, write_text
-from wlplan.models.scenario import DUMP_TIME
+from wlplan.models.scenario import DUMP_TIME, load_cost
 from wlplan.models.simulator import SIM_VERSION
 
 SUBTASKS = ("load", "vturn1", "vturn2", "dump")
@@ -58,16 +58,12 @@ def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan
             "predicted": _split(c.load, c.vturn),
             "executed": _split(e.load, e.vturn),
         })
-    w, norm = scenario.weights, scenario.norm
-
     def cost(key):
-        s = 0.0
-        for c in cycles:
-            m = max(c[key]["load"]["M_kg"], norm.M_min)
-            t = sum(c[key][k]["T_s"] for k in SUBTASKS)
-            wk = sum(c[key][k]["W_J"] for k in SUBTASKS)
-            s += w[0] * norm.M0 / m + w[1] * t / norm.T0 + w[2] * wk / norm.W0
-        return s
+        return sum(float(load_cost(c[key]["load"]["M_kg"],
+                                   sum(c[key][k]["T_s"] for k in SUBTASKS),
+                                   sum(c[key][k]["W_J"] for k in SUBTASKS),
+                                   weights=scenario.weights, norm=scenario.norm))
+                   for c in cycles)
 
     return {
         "scenario": scenario.as_dict(),

@@ -10,7 +10,9 @@ once and merges their requests. It never calls a model per candidate:
   nominal strategy's fixed one), predicted M/T/W and V-turn costs.
 * :class:`Expand` — "expand these (state, candidate) pairs" with Φ.
 
-Drive a generator with :func:`engine.evaluators.run`.
+Drive a generator with :func:`engine.evaluators.run`. The answers and the settings
+they depend on are :class:`models.candidates.Candidates` and
+:class:`models.candidates.Settings`.
 """
 
 from __future__ import annotations
@@ -19,16 +21,9 @@ from collections.abc import Generator
 from dataclasses import dataclass, field
 
 import numpy as np
+from wlplan.models.candidates import Candidates, Settings
 from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield
-from wlplan.models.scenario import (
-    DIG_REGION,
-    DUMP_TIME,
-    NORMALISATION,
-    WEIGHTS,
-    Normalisation,
-    Region,
-)
 
 STRATEGIES = ("nominal", "max-loading", "greedy", "tree")
 # A reference pile holds ≈ 164 m³, ≈ 55 full buckets: a horizon beyond this bound cannot
@@ -37,16 +32,6 @@ STRATEGIES = ("nominal", "max-loading", "greedy", "tree")
 MAX_HORIZON = 1000
 _TIE = 1e-9  # relative: costs this close count as equal, so last-bit float noise between
 #              batched and one-at-a-time evaluation cannot flip a decision
-
-
-@dataclass(frozen=True)
-class Settings:
-    """What an evaluation depends on besides the pile (part of every cache key)."""
-
-    weights: tuple[float, float, float] = WEIGHTS  # w on P = [M0/M, T/T0, W/W0]
-    norm: Normalisation = NORMALISATION
-    region: Region = DIG_REGION
-    fixed_action: tuple[float, float, float, float] | None = None  # nominal: no optimisation
 
 
 @dataclass(frozen=True)
@@ -64,43 +49,6 @@ class Expand:
     states: tuple[Heightfield, ...]
     poses: np.ndarray  # [K, 3] (x m, y m, θ rad)
     a_load: np.ndarray  # [K, 4]
-
-
-@dataclass(frozen=True)
-class Candidates:
-    """Evaluation of every dig candidate at one pile state (one "prediction" per row)."""
-
-    poses: np.ndarray  # [I, 3] (x m, y m, θ rad), listup order
-    a_load: np.ndarray  # [I, 4]
-    load: np.ndarray  # [I, 3] predicted loading M kg, T s, W J
-    vturn: np.ndarray  # [I, 4] V-turn-1 time s, work J, V-turn-2 time s, work J
-
-    def __len__(self) -> int:
-        return len(self.poses)
-
-    def performance(self, norm: Normalisation) -> dict[str, np.ndarray]:
-        """P per subtask, each [I, 3] (paper Eq. 1): load, V-turn-1, V-turn-2, dump."""
-        m = np.maximum(self.load[:, 0], norm.M_min)
-        zero = np.zeros(len(self))
-        return {
-            "load": np.column_stack([norm.M0 / m, self.load[:, 1] / norm.T0,
-                                     self.load[:, 2] / norm.W0]),
-            "vturn1": np.column_stack([zero, self.vturn[:, 0] / norm.T0,
-                                       self.vturn[:, 1] / norm.W0]),
-            "vturn2": np.column_stack([zero, self.vturn[:, 2] / norm.T0,
-                                       self.vturn[:, 3] / norm.W0]),
-            "dump": np.column_stack([zero, zero + DUMP_TIME / norm.T0, zero]),
-        }
-
-    def cost(self, strategy: str, settings: Settings) -> np.ndarray:
-        """One-step evaluation function per candidate, [I] (paper §4.4.1–4.4.3)."""
-        p = self.performance(settings.norm)
-        w = np.asarray(settings.weights)
-        if strategy == "max-loading":
-            return p["load"] @ w  # Q_loading
-        if strategy == "nominal":
-            return (p["vturn1"] + p["vturn2"]) @ w  # Q_nominal
-        return sum(p.values()) @ w  # Q_greedy = wᵀP, the unit of Eq. Q
 
 
 @dataclass(frozen=True)
@@ -226,7 +174,7 @@ def plan(
     strategy: str,
     depth: int = 1,
     horizon: int = 15,
-    settings: Settings = Settings(),
+    settings: Settings | None = None,
     nominal_pile: Heightfield | None = None,
     on_cycle=None,
 ) -> Generator[Evaluate | Expand, list, Plan]:
@@ -235,7 +183,7 @@ def plan(
     ``on_cycle(n)``, if given, is called after each cycle (a progress bar, say).
     """
     check_search(strategy, depth, horizon)
-    settings = yield from resolve_settings(strategy, settings, nominal_pile)
+    settings = yield from resolve_settings(strategy, settings or Settings(), nominal_pile)
     state, cycles, states = initial, [], [initial]
     for n in range(horizon):
         d = yield from decide(state, strategy=strategy, depth=depth, remaining=horizon - n,

@@ -66,8 +66,16 @@ class Normalisation:
 NORMALISATION = Normalisation()
 
 
+# The objective in its two forms. load_cost is wᵀP for one mass, time and work: a
+# loading's (Eq. 10), or a whole cycle's with the V-turn and dump times and works added
+# in. performance is P per subtask over a batch, the form the search sums and weighs
+# (Eq. Q). They agree to rounding (a test pins it); each keeps its own order of
+# operations, because the stored objectives and the search's tie-breaks depend on the
+# last bits.
+
+
 def load_cost(mass, time, work, *, weights=WEIGHTS, norm: Normalisation = NORMALISATION):
-    """wᵀP_load (paper Eq. 10) for a loading of mass [kg], time [s], work [J].
+    """wᵀP (paper Eqs. 1, 10) for a mass [kg], time [s] and work [J].
 
     Works elementwise on floats and NumPy arrays.
     """
@@ -75,3 +83,19 @@ def load_cost(mass, time, work, *, weights=WEIGHTS, norm: Normalisation = NORMAL
 
     m = np.maximum(mass, norm.M_min)
     return weights[0] * norm.M0 / m + weights[1] * time / norm.T0 + weights[2] * work / norm.W0
+
+
+def performance(load, vturn, norm: Normalisation = NORMALISATION) -> dict:
+    """P per subtask, each [I, 3] (paper Eq. 1), of loadings ``load`` [I, 3] (M kg, T s,
+    W J) and V-turns ``vturn`` [I, 4] (t1 s, w1 J, t2 s, w2 J): load, V-turn-1, V-turn-2
+    and dump (no mass, :data:`DUMP_TIME`, no work)."""
+    import numpy as np
+
+    m = np.maximum(load[:, 0], norm.M_min)
+    zero = np.zeros(len(load))
+    return {
+        "load": np.column_stack([norm.M0 / m, load[:, 1] / norm.T0, load[:, 2] / norm.W0]),
+        "vturn1": np.column_stack([zero, vturn[:, 0] / norm.T0, vturn[:, 1] / norm.W0]),
+        "vturn2": np.column_stack([zero, vturn[:, 2] / norm.T0, vturn[:, 3] / norm.W0]),
+        "dump": np.column_stack([zero, zero + DUMP_TIME / norm.T0, zero]),
+    }

@@ -87,10 +87,10 @@ class EvaluationWorker:
         self.fetch_s += time.perf_counter() - t0
         return states
 
-    def evaluate(self, bundle_refs: list, picks: list, settings: dict) -> list:
+    def evaluate(self, bundle_refs: list, picks: list, settings) -> list:
         states = self._states(bundle_refs, picks)
         t0 = time.perf_counter()
-        out = evaluation.evaluate_states(self.model, self.vturn, states, **settings)
+        out = evaluation.evaluate_states(self.model, self.vturn, states, settings)
         self.busy_s += time.perf_counter() - t0
         self.calls += 1
         self.rows += sum(len(r) for r in out)

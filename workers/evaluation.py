@@ -3,17 +3,16 @@
 Plain functions of (world model, V-turn table, piles); the Ray actors in
 ``workers.actor`` and the in-process evaluators of ``engine.evaluators`` both
 call them, so a distributed answer is computed by the same code as a local one.
-Rows are packed as [I, 14] float64: pose (3), a_load (4), load M kg T s W J (3),
-V-turn t1 s w1 J t2 s w2 J (4).
+Answers are candidate rows (:meth:`models.candidates.Candidates.to_rows`): one array
+per state travels back from a worker and is stored as it is.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from wlplan.models.candidates import ROW, Candidates, Settings
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.listup import listup
-
-ROW = 14  # floats per packed candidate row
 
 
 def candidate_poses(hf: Heightfield, region, vturn) -> np.ndarray:
@@ -30,30 +29,29 @@ def candidate_poses(hf: Heightfield, region, vturn) -> np.ndarray:
     return poses[(th >= grid.theta[0]) & (th <= grid.theta[-1])]
 
 
-def predict(model, vturn, piles: list, poses: np.ndarray, *, weights, norm,
-            fixed_action=None) -> np.ndarray:
-    """Packed rows [B, 14] for (pile, pose) pairs: optimal (or fixed) action, M/T/W, V-turns."""
+def predict(model, vturn, piles: list, poses: np.ndarray, settings: Settings) -> np.ndarray:
+    """Candidate rows [B, ROW] for (pile, pose) pairs: optimal (or the settings' fixed)
+    action, predicted M/T/W, V-turn costs."""
     if len(poses) == 0:
         return np.zeros((0, ROW))
-    if fixed_action is None:
-        pred = model.plan_loads(piles, poses, weights=weights, norm=norm)
+    if settings.fixed_action is None:
+        pred = model.plan_loads(piles, poses, weights=settings.weights, norm=settings.norm)
     else:
-        a = np.tile(np.asarray(fixed_action, dtype=np.float64), (len(poses), 1))
+        a = np.tile(np.asarray(settings.fixed_action, dtype=np.float64), (len(poses), 1))
         pred = model.predict_loads(piles, poses, a)
     top = getattr(getattr(vturn, "grid", None), "mass", (np.inf,))[-1]
     # Predicted masses are model outputs, not user input: keep them on the table.
     v = vturn.lookup(poses, np.clip(pred.mass, 0.0, top))
-    return np.column_stack([poses, pred.a_load, pred.mass, pred.time, pred.work,
-                            v[0], v[1], v[2], v[3]]).astype(np.float64)
+    return Candidates(poses, pred.a_load, np.column_stack([pred.mass, pred.time, pred.work]),
+                      np.column_stack([v[0], v[1], v[2], v[3]])).to_rows()
 
 
-def evaluate_states(model, vturn, states: list, *, weights, norm, region,
-                    fixed_action=None, candidates=candidate_poses) -> list[np.ndarray]:
-    """Packed rows of every candidate at each state, in one batched model call."""
-    poses = [candidates(h, region, vturn) for h in states]
+def evaluate_states(model, vturn, states: list, settings: Settings, *,
+                    candidates=candidate_poses) -> list[np.ndarray]:
+    """Candidate rows of every candidate at each state, in one batched model call."""
+    poses = [candidates(h, settings.region, vturn) for h in states]
     piles = [h for h, p in zip(states, poses, strict=True) for _ in range(len(p))]
-    rows = predict(model, vturn, piles, np.concatenate(poses + [np.zeros((0, 3))]),
-                   weights=weights, norm=norm, fixed_action=fixed_action)
+    rows = predict(model, vturn, piles, np.concatenate(poses + [np.zeros((0, 3))]), settings)
     out, at = [], 0
     for p in poses:
         out.append(rows[at : at + len(p)])

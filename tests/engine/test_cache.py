@@ -1,6 +1,6 @@
 import numpy as np
-from wlplan.engine.cache import StateCache, eval_key, expand_key, pack, prune, state_hash, unpack
-from wlplan.engine.search import Candidates, Settings
+from wlplan.engine.cache import StateCache, eval_key, expand_key, prune, state_hash
+from wlplan.models.candidates import Candidates, Settings
 from wlplan.models.listup import listup
 from wlplan.models.pile import reference_pile
 from wlplan.models.simulator import A_LOAD_INITIAL, simulate
@@ -30,7 +30,7 @@ def test_keys_depend_on_everything_an_answer_depends_on():
 
 def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
     c = Candidates(np.ones((4, 3)), np.zeros((4, 4)), np.full((4, 3), 2.0), np.full((4, 4), 3.0))
-    assert np.array_equal(pack(unpack(pack(c))), pack(c))
+    assert np.array_equal(Candidates.from_rows(c.to_rows()).to_rows(), c.to_rows())
     cache = StateCache(tmp_path / "c.zarr")
     hf = reference_pile(1)
     for i in range(6):
@@ -40,7 +40,7 @@ def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
     cache.flush()
     fresh = StateCache(tmp_path / "c.zarr")
     assert np.array_equal(fresh.get_child(f"{3:064x}", hf).z, hf.z)
-    assert np.array_equal(pack(fresh.get_eval("e" * 64)), pack(c))
+    assert np.array_equal(fresh.get_eval("e" * 64).to_rows(), c.to_rows())
     assert fresh.stats.hits_disk == 2
     removed, used = prune(tmp_path / "c.zarr", 1)
     assert removed == 2 and used < 10_000  # both segments; the index and metadata remain
@@ -85,8 +85,8 @@ def test_two_caches_on_one_store_never_share_a_segment(tmp_path):
     a.flush()
     b.flush()
     fresh = StateCache(tmp_path / "c.zarr")
-    assert np.array_equal(pack(fresh.get_eval("a" * 64)), pack(_cands(1.0)))
-    assert np.array_equal(pack(fresh.get_eval("b" * 64)), pack(_cands(2.0)))
+    assert np.array_equal(fresh.get_eval("a" * 64).to_rows(), _cands(1.0).to_rows())
+    assert np.array_equal(fresh.get_eval("b" * 64).to_rows(), _cands(2.0).to_rows())
     assert fresh.stats.corrupt == 0
 
 
@@ -102,8 +102,8 @@ def test_an_append_after_a_torn_index_line_is_kept(tmp_path):
     b.put_eval("b" * 64, _cands(2.0))
     b.flush()
     fresh = StateCache(tmp_path / "c.zarr")
-    assert np.array_equal(pack(fresh.get_eval("a" * 64)), pack(_cands(1.0)))
-    assert np.array_equal(pack(fresh.get_eval("b" * 64)), pack(_cands(2.0)))
+    assert np.array_equal(fresh.get_eval("a" * 64).to_rows(), _cands(1.0).to_rows())
+    assert np.array_equal(fresh.get_eval("b" * 64).to_rows(), _cands(2.0).to_rows())
 
 
 def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
@@ -124,7 +124,7 @@ def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
     removed, _ = prune(tmp_path / "c.zarr", 100_000)
     assert removed == 1 and not stray.exists()
     kept = StateCache(tmp_path / "c.zarr").get_eval("a" * 64)
-    assert np.array_equal(pack(kept), pack(_cands(1.0)))  # the indexed entry, intact
+    assert np.array_equal(kept.to_rows(), _cands(1.0).to_rows())  # the indexed entry, intact
 
 
 def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):

@@ -7,8 +7,8 @@ import warnings
 
 import numpy as np
 import pytest
-from wlplan.engine.cache import CACHE_FORMAT, StateCache, pack
-from wlplan.engine.search import Candidates
+from wlplan.engine.cache import CACHE_FORMAT, StateCache
+from wlplan.models.candidates import Candidates
 from wlplan.models.errors import InputError
 from wlplan.models.pile import reference_pile
 
@@ -129,7 +129,7 @@ def test_absent_or_empty_folders_become_caches_and_old_stores_stay_readable(tmp_
     root.attrs.clear()
     assert "format" not in json.loads((old / "zarr.json").read_text()).get("attributes", {})
     again = StateCache(old)
-    assert np.array_equal(pack(again.get_eval("a" * 64)), pack(_cands(1.0)))
+    assert np.array_equal(again.get_eval("a" * 64).to_rows(), _cands(1.0).to_rows())
     assert json.loads((old / "zarr.json").read_text())["attributes"]["format"] == CACHE_FORMAT
 
 
@@ -141,7 +141,7 @@ def test_binary_junk_in_the_index_is_skipped_and_counted_once(tmp_path, caplog, 
         f.write(b"\xff\xfe garbage\n\x80\x81\nnot json\n")
     with caplog.at_level(logging.WARNING, logger="wlplan.engine.cache"):
         c = StateCache(store)
-    assert np.array_equal(pack(c.get_eval("a" * 64)), pack(_cands(1.0)))
+    assert np.array_equal(c.get_eval("a" * 64).to_rows(), _cands(1.0).to_rows())
     assert c.get_child("b" * 64, reference_pile(0)) is not None
     skipped = [r.getMessage() for r in caplog.records if "damaged line" in r.getMessage()]
     assert skipped == [f"skipping 3 damaged lines of {store / 'index.jsonl'}"]

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
-from wlplan.engine.search import Settings, first_argmin, plan
+from wlplan.engine.search import first_argmin, plan
+from wlplan.models.candidates import Settings
 from wlplan.models.errors import InputError
 
 from tests.engine.fakes import FakeModel, FakeVTurn, K, candidates, empty_pile
@@ -158,7 +159,7 @@ def test_candidate_costs_by_hand():
     """The strategies' one-step costs (paper §4.4) for one candidate, written out with the
     paper's characteristic values M0 = 64.4 t / 15, T0 = 694 s / 15, W0 = 15.5 MJ / 15
     and the 5 s dump, independently of Candidates.performance."""
-    from wlplan.engine.search import Candidates
+    from wlplan.models.candidates import Candidates
 
     c = Candidates(poses=np.zeros((2, 3)), a_load=np.zeros((2, 4)),
                    load=np.array([[4000.0, 10.0, 1.0e6], [10.0, 8.0, 0.5e6]]),
