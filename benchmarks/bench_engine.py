@@ -162,7 +162,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import numpy as np
-    from wlplan.engine.runner import load_model
+    from wlplan.engine.loaders import load_model
     from wlplan.models.vturn_table import VTurnTable
     from wlplan.models.world_model import OracleWorldModel
 

@@ -126,7 +126,7 @@ def main(argv=None) -> int:
 
     import torch
     from wlplan.engine.evaluators import BatchedEvaluator, run
-    from wlplan.engine.runner import load_model
+    from wlplan.engine.loaders import load_model
     from wlplan.engine.search import plan
     from wlplan.models.candidates import Settings
     from wlplan.models.pile import reference_pile

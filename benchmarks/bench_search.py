@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     import numpy as np
     import torch
     from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
-    from wlplan.engine.runner import load_model
+    from wlplan.engine.loaders import load_model
     from wlplan.engine.search import decide
     from wlplan.models.candidates import Settings
     from wlplan.models.pile import reference_pile

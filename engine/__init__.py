@@ -2,11 +2,12 @@
 
 from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
 from wlplan.engine.job import Job, load_job, parse_job
-from wlplan.engine.scenario import PileSource, Scenario
+from wlplan.engine.piles import PileSource
 from wlplan.engine.search import STRATEGIES, Settings, decide, plan
+from wlplan.engine.settings import SearchSettings
 
 __all__ = [
-    "STRATEGIES", "BatchedEvaluator", "Job", "PileSource", "Scenario", "SerialEvaluator",
+    "STRATEGIES", "BatchedEvaluator", "Job", "PileSource", "SearchSettings", "SerialEvaluator",
     "Settings", "decide", "load_job", "parse_job", "plan", "run", "run_job",
 ]
 

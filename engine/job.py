@@ -31,8 +31,10 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from wlplan.engine.scenario import PileSource, Scenario
-from wlplan.engine.search import STRATEGIES, check_search
+from wlplan.engine.loaders import DEFAULT_MODEL, MODELS
+from wlplan.engine.piles import PileSource
+from wlplan.engine.search import STRATEGIES
+from wlplan.engine.settings import DEFAULT_STRATEGY, TREE_DEPTH, SearchSettings
 from wlplan.models.errors import InputError
 from wlplan.models.scenario import DIG_REGION, HORIZON, RECEIVER_POSE, WEIGHTS, Region
 
@@ -42,39 +44,19 @@ _SWEEP = {"piles", "strategies", "depths", "horizon", "weights", "closed_loop", 
 
 
 @dataclass(frozen=True)
-class SearchSpec:
-    """One search of a job: a pile, a strategy and depth, a horizon, open or closed loop."""
-
-    scenario: Scenario
-    strategy: str
-    depth: int
-    closed_loop: bool
-    save_piles: bool = True  # per-cycle heightfields into the search's Zarr store
-
-    @property
-    def label(self) -> str:
-        s = self.scenario
-        w = "" if s.weights == WEIGHTS else "-w" + "-".join(f"{v:g}" for v in s.weights)
-        # a site other than the reference one is part of the name, as the weights are, so
-        # two jobs of different sites never share a results folder
-        site = "" if s.receiver == tuple(RECEIVER_POSE) else "-recv" + "_".join(
-            f"{v:g}" for v in (s.receiver[0], s.receiver[1], math.degrees(s.receiver[2])))
-        if s.region != DIG_REGION:
-            r = s.region
-            site += "-region" + "_".join(f"{v:g}" for v in (r.x_min, r.x_max, r.y_min, r.y_max))
-        loop = "-closed" if self.closed_loop else ""
-        return f"{s.pile.label()}/N{s.horizon}/{self.strategy}-d{self.depth}{w}{site}{loop}"
-
-
-@dataclass(frozen=True)
 class Job:
-    """A validated job file."""
+    """The settings of ``wlplan run`` and ``wlplan demo``: a validated job file."""
 
     name: str
+    """The job's name (progress bar, ``job.json``); default: the job file's stem."""
     model: str
-    searches: tuple[SearchSpec, ...]
-    plots: bool = False  # per-search PNGs (slow for big sweeps)
+    """The world model, one of :data:`engine.loaders.MODELS`."""
+    searches: tuple[SearchSettings, ...]
+    """Every search of the sweeps, each once, in job order."""
+    plots: bool = False
+    """Three PNGs per search (slow for big sweeps)."""
     source: dict = field(default_factory=dict, repr=False)
+    """The job file as read, pile paths made absolute: saved whole beside the results."""
 
 
 def load_job(path: Path) -> Job:
@@ -93,13 +75,13 @@ def load_job(path: Path) -> Job:
 def parse_job(data: dict, *, base: Path = Path("."), name: str = "job") -> Job:
     """A Job from parsed TOML; InputError naming the first problem."""
     _unknown(data, _TOP, "job")
-    model = data.get("model", "neural")
-    if model not in ("neural", "oracle"):
-        raise InputError(f"job: model must be 'neural' or 'oracle', got {model!r}")
+    model = data.get("model", DEFAULT_MODEL)
+    if model not in MODELS:
+        raise InputError(f"job: model must be {' or '.join(map(repr, MODELS))}, got {model!r}")
     sweeps = data.get("sweep", [{}])
     if not isinstance(sweeps, list) or not all(isinstance(s, dict) for s in sweeps):
         raise InputError("job: [[sweep]] must be a list of tables")
-    searches: dict[str, SearchSpec] = {}
+    searches: dict[str, SearchSettings] = {}
     for i, sw in enumerate(sweeps):
         _unknown(sw, _SWEEP, f"sweep {i + 1}")
         merged = {k: sw.get(k, data.get(k)) for k in _SWEEP}
@@ -120,13 +102,15 @@ def parse_job(data: dict, *, base: Path = Path("."), name: str = "job") -> Job:
 
 def _sweep(sw: dict, top: dict, base: Path, where: str):
     # A key left out takes its default; one given empty or zero is an error, not a default.
-    piles = [_pile(p, base, where) for p in _list(sw["piles"], [0], "piles", where)]
-    strategies = _list(sw["strategies"], ["greedy"], "strategies", where)
+    piles = [_pile(p, base, where) for p in _list(sw["piles"], [PileSource().seed], "piles",
+                                                   where)]
+    strategies = _list(sw["strategies"], [DEFAULT_STRATEGY], "strategies", where)
     for s in strategies:
         if s not in STRATEGIES:
             raise InputError(f"{where}: unknown strategy {s!r}; choose from "
                              f"{', '.join(STRATEGIES)}")
-    depths = [_int(d, "depths", where) for d in _list(sw["depths"], [4], "depths", where)]
+    depths = [_int(d, "depths", where) for d in _list(sw["depths"], [TREE_DEPTH], "depths",
+                                                      where)]
     horizons = [_int(n, "horizon", where) for n in _list(sw["horizon"], [HORIZON], "horizon",
                                                           where)]
     loops = [_bool(v, "closed_loop") for v in _list(sw["closed_loop"], [False], "closed_loop",
@@ -143,26 +127,22 @@ def _sweep(sw: dict, top: dict, base: Path, where: str):
     except InputError as exc:
         raise InputError(exc.args[0] if str(exc).startswith(where) else f"{where}: {exc}") \
             from None
+    site = dict(receiver=(receiver[0], receiver[1], math.radians(receiver[2])), region=region,
+                weights=tuple(weights), save_piles=save)
     for pile in piles:
         for n in horizons:
-            try:
-                sc = Scenario(pile=pile, receiver=(receiver[0], receiver[1],
-                                                   math.radians(receiver[2])),
-                              region=region, horizon=n, weights=tuple(weights))
-            except InputError as exc:  # say where in the job file
-                raise InputError(f"{where}: {exc}") from None
             for strategy in strategies:
                 for d in (depths if strategy == "tree" else [1]):
-                    try:
-                        check_search(strategy, d, n)
-                    except InputError as exc:
-                        raise InputError(f"{where}: {exc}") from None
                     for loop in loops:
-                        yield SearchSpec(sc, strategy, d, loop, save)
+                        try:
+                            yield SearchSettings(pile=pile, horizon=n, strategy=strategy,
+                                                 depth=d, closed_loop=loop, **site)
+                        except InputError as exc:  # say where in the job file
+                            raise InputError(f"{where}: {exc}") from None
 
 
-def _where(spec: SearchSpec) -> str:
-    p = spec.scenario.pile
+def _where(spec: SearchSettings) -> str:
+    p = spec.pile
     return p.path if p.path is not None else f"seed {p.seed}"
 
 

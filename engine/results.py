@@ -9,6 +9,7 @@ import os
 import shutil
 import tempfile
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +43,19 @@ def _totals(cycles: list[dict], key: str) -> dict:
     return tot
 
 
-def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan,
-           executed: list[Executed], counters: dict, wall_s: float) -> dict:
+def scenario_json(s) -> dict:
+    """The ``scenario`` block of a result record: a SearchSettings' pile, site and objective."""
+    pile = asdict(s.pile)
+    if pile["index"] is None:  # an index is named only where one is given
+        del pile["index"]
+    return {"pile": pile, "receiver": {"x_m": s.receiver[0], "y_m": s.receiver[1],
+                                       "theta_deg": math.degrees(s.receiver[2])},
+            "region": asdict(s.region), "horizon": s.horizon, "weights": s.weights,
+            "norm": asdict(s.norm)}
+
+
+def record(*, settings, plan: Plan, executed: list[Executed], counters: dict,
+           wall_s: float) -> dict:
     """The machine-readable result of one search (SPEC §5)."""
     cycles = []
     for n, (c, e) in enumerate(zip(plan.cycles, executed, strict=True)):
@@ -62,17 +74,17 @@ def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan
         return sum(float(load_cost(c[key]["load"]["M_kg"],
                                    sum(c[key][k]["T_s"] for k in SUBTASKS),
                                    sum(c[key][k]["W_J"] for k in SUBTASKS),
-                                   weights=scenario.weights, norm=scenario.norm))
+                                   weights=settings.weights, norm=settings.norm))
                    for c in cycles)
 
     return {
-        "scenario": scenario.as_dict(),
+        "scenario": scenario_json(settings),
         "simulator": SIM_VERSION,  # the executed M, T, W come from this simulator
-        "pile": scenario.pile.label(),
-        "seed": scenario.pile.seed if scenario.pile.path is None else None,
-        "strategy": strategy,
-        "depth": depth,
-        "closed_loop": closed_loop,
+        "pile": settings.pile.label(),
+        "seed": settings.pile.seed if settings.pile.path is None else None,
+        "strategy": settings.strategy,
+        "depth": settings.depth,
+        "closed_loop": settings.closed_loop,
         "cycles": cycles,
         "totals": {"predicted": _totals(cycles, "predicted"),
                    "executed": _totals(cycles, "executed")},
@@ -126,7 +138,7 @@ def check_search_outputs(out: Path) -> None:
         raise InputError(f"{piles} exists and is not a folder (a Zarr store)")
 
 
-def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -> None:
+def write_search_outputs(out: Path, rec: dict, hf, result, executed, settings) -> None:
     """results.json, per-cycle heightfields (Zarr) and the three plots of one search.
 
     All of it is made in a staging folder inside ``out`` and moved into place at the
@@ -151,12 +163,12 @@ def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -
                            hf.origin, hf.cell)
         after = min(5, len(executed))
         pile_png, cycles_png, sequence_png = (new / name for name in PLOT_FILES)
-        plot_pile(states[after], pile_png, region=scenario.region,
-                  receiver=scenario.receiver,
+        plot_pile(states[after], pile_png, region=settings.region,
+                  receiver=settings.receiver,
                   title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
         plot_subtasks(rec, cycles_png)
-        plot_dig_sequence(hf, rec, sequence_png, region=scenario.region,
-                          receiver=scenario.receiver)
+        plot_dig_sequence(hf, rec, sequence_png, region=settings.region,
+                          receiver=settings.receiver)
         _move_in(new, old, out, ("piles.zarr", *PLOT_FILES),
                  lambda: write_json(out / "results.json", rec))
     finally:

@@ -12,14 +12,15 @@ from wlplan.engine.cache import StateCache, state_hash
 from wlplan.engine.coordinator import Coordinator, LocalBackend, RayBackend
 from wlplan.engine.execute import closed_loop, replay
 from wlplan.engine.job import Job
+from wlplan.engine.loaders import load_model, vturn_table_for
 from wlplan.engine.results import (
     PLOT_FILES,
     record,
+    scenario_json,
     write_heightfields,
     write_json,
     write_search_outputs,
 )
-from wlplan.engine.scenario import vturn_table_for
 from wlplan.engine.search import plan
 from wlplan.models.digest import spec_digest
 from wlplan.models.simulator import SIM_VERSION
@@ -29,24 +30,6 @@ log = logging.getLogger(__name__)
 # Bump when a change to the search, execution or record would make a stored result
 # differ from what this code computes: finished searches are then run again.
 SEARCH_VERSION = "search-1"
-
-
-def load_model(name: str):
-    """The job's world model: the shipped networks or the simulator oracle."""
-    from wlplan.models.errors import InputError
-    from wlplan.models.world_model import OracleWorldModel
-
-    if name == "oracle":
-        return OracleWorldModel()
-    try:
-        import torch
-        from wlplan.models.neural import NeuralWorldModel
-    except ImportError:
-        raise InputError("the neural world model is not installed; use model = 'oracle'") from None
-    # Small batched nets run fastest on one thread (measured 0.33 vs 2.4+ ms per candidate on
-    # this 2-core box); parallelism comes from one worker process per core instead.
-    torch.set_num_threads(1)
-    return NeuralWorldModel.load()
 
 
 def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | None = None,
@@ -64,10 +47,9 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     out = Path(out)
     piles = {}
     for spec in job.searches:
-        key = spec.scenario.pile
-        if key not in piles:
-            piles[key] = key.load()
-        spec.scenario.check(piles[key])
+        if spec.pile not in piles:
+            piles[spec.pile] = spec.pile.load()
+        spec.check_site(piles[spec.pile])
     cores = os.cpu_count() or 1
     if address is None and workers is not None and workers > cores:
         from wlplan.models.errors import InputError
@@ -82,10 +64,10 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
 
         # before the V-turn table, which a non-default receiver builds into OUT/
         check_reachable(address)
-    first = job.searches[0].scenario
+    first = job.searches[0]
     model = model if model is not None else load_model(job.model)
     vturn = vturn_table_for(first, out / "vturn_cache", progress=progress)
-    keys = {s.label: search_key(s, piles[s.scenario.pile], model.identity, vturn.param_hash,
+    keys = {s.label: search_key(s, piles[s.pile], model.identity, vturn.param_hash,
                                 plots=job.plots)
             for s in job.searches}
     reused = {} if not reuse else {
@@ -119,14 +101,14 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
 
     coord = Coordinator(backend, model_id=model.identity, vturn_id=vturn.param_hash, cache=cache)
     todo = [s for s in job.searches if s.label not in reused]
-    total = sum(s.scenario.horizon for s in job.searches)
-    done_before = sum(s.scenario.horizon for s in job.searches if s.label in reused)
+    total = sum(s.horizon for s in job.searches)
+    done_before = sum(s.horizon for s in job.searches if s.label in reused)
     t0 = time.perf_counter()
     records = {}
     try:
         with tqdm(total=total, initial=done_before, desc=f"job {job.name}", unit="cycle",
                   disable=not progress) as bar:
-            gens = {s.label: _search(s, piles[s.scenario.pile], vturn, lambda n: bar.update(1))
+            gens = {s.label: _search(s, piles[s.pile], vturn, lambda n: bar.update(1))
                     for s in todo}
             done = coord.run(gens) if gens else {}
         wall = time.perf_counter() - t0
@@ -137,7 +119,7 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
             if spec.label in coord.failed:
                 continue
             result, counters = done[spec.label]
-            records[spec.label] = _finish(spec, piles[spec.scenario.pile], result, counters,
+            records[spec.label] = _finish(spec, piles[spec.pile], result, counters,
                                           vturn, model, out, job, wall, keys[spec.label])
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM through the CLI
         # What this run computed is in the cache and the rerun resumes from it, so its
@@ -200,7 +182,7 @@ def _check_outputs(out: Path, job: Job, *, own_cache: bool) -> None:
 
 def search_key(spec, hf, model_id: str, vturn_id: str, *, plots: bool) -> str:
     """SHA-256 of everything a search's stored result depends on."""
-    what = {"version": SEARCH_VERSION, "label": spec.label, "scenario": spec.scenario.as_dict(),
+    what = {"version": SEARCH_VERSION, "label": spec.label, "scenario": scenario_json(spec),
             "pile_state": state_hash(hf), "strategy": spec.strategy, "depth": spec.depth,
             "closed_loop": spec.closed_loop, "save_piles": spec.save_piles, "plots": plots,
             "model": model_id, "vturn": vturn_id, "simulator": SIM_VERSION}
@@ -221,7 +203,7 @@ def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
     try:
         rec = json.loads(path.read_text())
         ok = (isinstance(rec, dict) and rec.get("search_key") == key
-              and len(rec["cycles"]) == spec.scenario.horizon)
+              and len(rec["cycles"]) == spec.horizon)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         log.warning("%s is unreadable (%s); running the search again", path, exc)
         return None
@@ -309,8 +291,8 @@ def machine_info() -> dict:
 
 
 def _search(spec, hf, vturn, on_cycle):
-    kw = dict(strategy=spec.strategy, depth=spec.depth, horizon=spec.scenario.horizon,
-              settings=spec.scenario.settings(), on_cycle=on_cycle)
+    kw = dict(strategy=spec.strategy, depth=spec.depth, horizon=spec.horizon,
+              settings=spec.evaluation(), on_cycle=on_cycle)
     if spec.closed_loop:
         return closed_loop(hf, vturn, **kw)
     return plan(hf, **kw)
@@ -322,9 +304,8 @@ def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall:
         result, executed = result
     else:
         executed = replay(hf, result.cycles, vturn)
-    rec = record(scenario=spec.scenario, strategy=spec.strategy, depth=spec.depth,
-                 closed_loop=spec.closed_loop, plan=result, executed=executed,
-                 counters=counters.as_dict(), wall_s=wall)
+    rec = record(settings=spec, plan=result, executed=executed, counters=counters.as_dict(),
+                 wall_s=wall)
     rec["world_model"] = model.identity
     rec["label"] = spec.label
     rec["search_key"] = key  # lets a rerun reuse this result (run_job, reuse=True)
@@ -336,7 +317,7 @@ def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall:
                             "executed": [hf] + [e.after for e in executed]},
                            hf.origin, hf.cell)
     if job.plots:
-        write_search_outputs(folder, rec, hf, result, executed, spec.scenario)
+        write_search_outputs(folder, rec, hf, result, executed, spec)
     else:
         write_json(folder / "results.json", rec)
     return rec

@@ -25,8 +25,8 @@ def add_pile_args(parser) -> None:
 
 
 def pile_source_from_args(args):
-    """The :class:`engine.scenario.PileSource` the user asked for."""
-    from wlplan.engine.scenario import PileSource
+    """The :class:`engine.piles.PileSource` the user asked for."""
+    from wlplan.engine.piles import PileSource
     from wlplan.models.errors import InputError
 
     zarr_only = [f for f, v in (("--array", args.array), ("--index", args.index))

@@ -10,23 +10,27 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from wlplan.engine.loaders import DEFAULT_MODEL, MODELS
+from wlplan.engine.settings import TREE_DEPTH
+from wlplan.models.scenario import HORIZON
+
 REFERENCE_JOB = {
     "name": "reference",
-    "horizon": 15,
+    "horizon": HORIZON,
     "plots": True,
     "sweep": [{"piles": [0], "strategies": ["nominal", "max-loading", "greedy", "tree"],
-               "depths": [4]}],
+               "depths": [TREE_DEPTH]}],
 }
 
 
 def register(sub) -> None:
     p = sub.add_parser("demo", help="plan the reference scenario (pile 0, four strategies)")
     p.add_argument("--seed", type=int, default=0, help="reference pile seed")
-    p.add_argument("--cycles", type=int, default=15, help="horizon N (default 15)")
+    p.add_argument("--cycles", type=int, default=HORIZON, help=f"horizon N (default {HORIZON})")
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="results folder")
     p.add_argument("--workers", type=int, default=None,
                    help="Ray worker actors (default: one per CPU; 0 = in this process)")
-    p.add_argument("--model", choices=("neural", "oracle"), default="neural",
+    p.add_argument("--model", choices=MODELS, default=DEFAULT_MODEL,
                    help="world model (oracle = the simulator itself: exact but slow)")
     p.add_argument("--fresh", action="store_true",
                    help="run every search again, even one whose finished result is in the "
@@ -48,7 +52,7 @@ def run(args) -> int:
     check_out_dir(args.out)
     spec = dict(REFERENCE_JOB, model=args.model, horizon=args.cycles)
     spec["sweep"] = [dict(REFERENCE_JOB["sweep"][0], piles=[args.seed],
-                          depths=[min(4, args.cycles)])]
+                          depths=[min(TREE_DEPTH, args.cycles)])]
     job = parse_job(spec, name="reference")
     records = run_job(job, args.out, workers=args.workers, reuse=not args.fresh)
     print(f"reference scenario, pile {args.seed}, N = {args.cycles} "

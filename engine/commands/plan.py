@@ -8,27 +8,38 @@ from pathlib import Path
 
 from wlplan.engine.commands._args import finite_float
 from wlplan.engine.commands._piles import add_pile_args, pile_source_from_args
+from wlplan.engine.loaders import DEFAULT_MODEL, MODELS
+from wlplan.engine.search import STRATEGIES
+from wlplan.engine.settings import DEFAULT_STRATEGY, TREE_DEPTH
+from wlplan.models.scenario import DIG_REGION, HORIZON, RECEIVER_POSE, WEIGHTS
+
+
+def _g(values) -> str:
+    return " ".join(f"{v:g}" for v in values)
 
 
 def register(sub) -> None:
     p = sub.add_parser("plan", help="plan N loading cycles and execute them in the simulator")
     add_pile_args(p)
-    p.add_argument("--strategy", default="greedy",
-                   help="nominal, max-loading, greedy or tree (default greedy)")
+    p.add_argument("--strategy", default=DEFAULT_STRATEGY,
+                   help=f"{', '.join(STRATEGIES[:-1])} or {STRATEGIES[-1]} "
+                        f"(default {DEFAULT_STRATEGY})")
     p.add_argument("--depth", type=int, default=None,
-                   help="tree depth d (default 4 for tree; the other strategies take 1 only)")
-    p.add_argument("--cycles", type=int, default=15, help="horizon N (default 15)")
+                   help=f"tree depth d (default {TREE_DEPTH} for tree; the other strategies "
+                        "take 1 only)")
+    p.add_argument("--cycles", type=int, default=HORIZON, help=f"horizon N (default {HORIZON})")
+    x, y, theta = RECEIVER_POSE
     p.add_argument("--receiver", nargs=3, type=finite_float, metavar=("X", "Y", "THETA"),
-                   default=(-12.0, -3.0, -30.0), help="dump pose: m, m, deg")
+                   help=f"dump pose: m, m, deg (default {_g((x, y, math.degrees(theta)))})")
+    r = DIG_REGION
     p.add_argument("--region", nargs=4, type=finite_float,
-                   metavar=("XMIN", "XMAX", "YMIN", "YMAX"), default=(-5.0, 8.0, 0.0, 6.0),
-                   help="dig region, m (default -5 8 0 6)")
-    p.add_argument("--weights", nargs=3, type=finite_float, default=(2.0, 1.0, 1.0),
-                   metavar=("W_M", "W_T", "W_W"),
-                   help="objective weights on mass, time and work (default 2 1 1)")
+                   metavar=("XMIN", "XMAX", "YMIN", "YMAX"),
+                   help=f"dig region, m (default {_g((r.x_min, r.x_max, r.y_min, r.y_max))})")
+    p.add_argument("--weights", nargs=3, type=finite_float, metavar=("W_M", "W_T", "W_W"),
+                   help=f"objective weights on mass, time and work (default {_g(WEIGHTS)})")
     p.add_argument("--closed-loop", action="store_true",
                    help="replan every cycle from the simulated pile")
-    p.add_argument("--model", choices=("neural", "oracle"), default="neural",
+    p.add_argument("--model", choices=MODELS, default=DEFAULT_MODEL,
                    help="world model: the shipped networks, or the simulator itself (slow)")
     p.add_argument("--evaluator", choices=("batched", "serial"), default="batched",
                    help="batched (default) or one prediction at a time, the paper's way")
@@ -48,32 +59,25 @@ def run(args) -> int:
     from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator
     from wlplan.engine.evaluators import run as drive
     from wlplan.engine.execute import closed_loop, replay
+    from wlplan.engine.loaders import load_model, vturn_table_for, vturn_table_path
     from wlplan.engine.results import check_search_outputs, record, write_search_outputs
-    from wlplan.engine.runner import load_model
-    from wlplan.engine.scenario import Scenario, vturn_table_for, vturn_table_path
-    from wlplan.engine.search import check_search, plan
-    from wlplan.models.scenario import Region
+    from wlplan.engine.search import plan
 
-    depth = args.depth if args.depth is not None else (4 if args.strategy == "tree" else 1)
-    check_search(args.strategy, depth, args.cycles)
+    settings = _settings(args)
     check_out_dir(args.out)
     check_search_outputs(args.out)
-    pile = pile_source_from_args(args)
-    rx, ry, rth = args.receiver
-    scenario = Scenario(pile=pile, receiver=(rx, ry, math.radians(rth)),
-                        region=Region(*args.region), horizon=args.cycles,
-                        weights=tuple(args.weights))
-    table = vturn_table_path(scenario, args.cache_dir)
+    table = vturn_table_path(settings, args.cache_dir)
     if table is not None and not table.exists():  # it will be built and saved there
         check_out_dir(args.cache_dir, "--cache-dir")
-    hf = pile.load()
-    scenario.check(hf)  # everything is validated before anything is written
+    hf = settings.pile.load()
+    settings.check_site(hf)  # everything is validated before anything is written
     model = load_model(args.model)
-    vturn = vturn_table_for(scenario, args.cache_dir)
+    vturn = vturn_table_for(settings, args.cache_dir)
     cls = SerialEvaluator if args.evaluator == "serial" else BatchedEvaluator
     ev = cls(model, vturn)
-    kw = dict(strategy=args.strategy, depth=depth, horizon=args.cycles,
-              settings=scenario.settings())
+    depth = settings.depth
+    kw = dict(strategy=settings.strategy, depth=depth, horizon=settings.horizon,
+              settings=settings.evaluation())
     t0 = time.perf_counter()
     with tqdm(total=args.cycles, desc=f"{args.strategy} d={depth}", unit="cycle",
               disable=args.json) as bar:
@@ -86,18 +90,37 @@ def run(args) -> int:
     wall = time.perf_counter() - t0
     if executed is None:
         executed = replay(hf, result.cycles, vturn)
-    rec = record(scenario=scenario, strategy=args.strategy, depth=depth,
-                 closed_loop=args.closed_loop, plan=result, executed=executed,
+    rec = record(settings=settings, plan=result, executed=executed,
                  counters=ev.counters.as_dict(), wall_s=wall)
     rec["world_model"] = model.identity
     # serial and batched differ in the last float32 bits (a batch's rounding): say which
     rec["evaluator"] = args.evaluator
-    write_search_outputs(args.out, rec, hf, result, executed, scenario)
+    write_search_outputs(args.out, rec, hf, result, executed, settings)
     if args.json:
         print(json.dumps(rec, allow_nan=False))
     else:
         print_summary(rec, args.out)
     return 0
+
+
+def _settings(args):
+    """The SearchSettings the command line asks for (validated: InputError if not)."""
+    from wlplan.engine.settings import SearchSettings
+    from wlplan.models.scenario import Region
+
+    given = {}
+    if args.receiver is not None:
+        rx, ry, rth = args.receiver
+        given["receiver"] = (rx, ry, math.radians(rth))
+    if args.region is not None:
+        given["region"] = Region(*args.region)
+    if args.weights is not None:
+        given["weights"] = tuple(args.weights)
+    depth = args.depth if args.depth is not None else (
+        TREE_DEPTH if args.strategy == "tree" else 1)
+    return SearchSettings(pile=pile_source_from_args(args), strategy=args.strategy,
+                          depth=depth, horizon=args.cycles, closed_loop=args.closed_loop,
+                          **given)
 
 
 def print_summary(rec: dict, out: Path) -> None:

@@ -35,10 +35,10 @@ def serial(table):
     out = {}
     for spec in parse_job(JOB).searches:
         ev = SerialEvaluator(MODEL, table)
-        hf = spec.scenario.pile.load()
+        hf = spec.pile.load()
         out[spec.label] = run(plan(hf, strategy=spec.strategy, depth=spec.depth,
-                                   horizon=spec.scenario.horizon,
-                                   settings=spec.scenario.settings()), ev)
+                                   horizon=spec.horizon,
+                                   settings=spec.evaluation()), ev)
     return out
 
 
@@ -206,8 +206,8 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
     c = coord_mod.Coordinator(backend, model_id=MODEL.identity, vturn_id=table.param_hash,
                               cache=StateCache(None))
     specs = parse_job(JOB).searches
-    done = c.run({s.label: plan(s.scenario.pile.load(), strategy=s.strategy, depth=s.depth,
-                                horizon=s.scenario.horizon, settings=s.scenario.settings())
+    done = c.run({s.label: plan(s.pile.load(), strategy=s.strategy, depth=s.depth,
+                                horizon=s.horizon, settings=s.evaluation())
                   for s in specs})
     pid_after = pool.info()[0]["pid"]
     pool.shutdown()

@@ -10,8 +10,8 @@ EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
 def test_defaults_are_the_reference_scenario():
     job = parse_job({})
     (s,) = job.searches
-    assert (s.strategy, s.depth, s.scenario.horizon, s.closed_loop) == ("greedy", 1, 15, False)
-    assert s.scenario.weights == (2.0, 1.0, 1.0)
+    assert (s.strategy, s.depth, s.horizon, s.closed_loop) == ("greedy", 1, 15, False)
+    assert s.weights == (2.0, 1.0, 1.0)
     assert s.label == "seed-0/N15/greedy-d1"
 
 

@@ -171,7 +171,7 @@ def _chunks(path):
 
 
 def test_a_store_with_a_damaged_chunk_is_refused(tmp_path):
-    from wlplan.engine.scenario import PileSource
+    from wlplan.engine.piles import PileSource
 
     path = _store(tmp_path)
     assert PileSource(seed=None, path=str(path)).load().z.shape == (180, 320)
@@ -200,7 +200,7 @@ def test_a_damaged_store_is_one_line_in_every_command(tmp_path):
 
 
 def test_a_missing_array_is_named_with_the_arrays_there(tmp_path):
-    from wlplan.engine.scenario import PileSource
+    from wlplan.engine.piles import PileSource
 
     g = zarr.open_group(str(tmp_path / "g.zarr"), mode="w")
     g.create_array("h", shape=(180, 320), dtype="float32")[...] = 0.0
@@ -214,11 +214,11 @@ def test_a_missing_array_is_named_with_the_arrays_there(tmp_path):
 
 
 def test_huge_weights_are_refused_in_the_scenario():
-    from wlplan.engine.scenario import MAX_WEIGHT, Scenario
+    from wlplan.engine.settings import MAX_WEIGHT, SearchSettings
 
     with pytest.raises(InputError, match=r"weights must be 3 numbers in \[0, 1e\+06\]"):
-        Scenario(weights=(1e308, 1e308, 1e308))
-    assert Scenario(weights=(MAX_WEIGHT, 0.0, 1.0)).weights == (MAX_WEIGHT, 0.0, 1.0)
+        SearchSettings(weights=(1e308, 1e308, 1e308))
+    assert SearchSettings(weights=(MAX_WEIGHT, 0.0, 1.0)).weights == (MAX_WEIGHT, 0.0, 1.0)
 
 
 @pytest.mark.parametrize(

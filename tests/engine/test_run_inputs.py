@@ -41,7 +41,7 @@ def test_a_site_other_than_the_reference_one_is_in_the_label():
                        "region": [-4.0, 8.0, 0.0, 6.0]}).searches[0]
     assert ref == "seed-0/N1/greedy-d1"
     assert other.label == "seed-0/N1/greedy-d1-recv-11_-3_-30-region-4_8_0_6"
-    assert other.scenario.receiver[2] == pytest.approx(np.radians(-30.0))  # 330° wrapped
+    assert other.receiver[2] == pytest.approx(np.radians(-30.0))  # 330° wrapped
 
 
 def test_horizon_is_bounded():
