@@ -42,16 +42,12 @@ def _serial(model, table, horizon: int, depth: int) -> tuple[float, int, list[tu
 
 
 def _plan_of(cycles) -> list[tuple]:
-    """[(x m, y m, θ rad, a_load ×4)] per cycle, from Cycle objects or result records."""
-    import math
-
+    """[(x m, y m, θ rad, a_load ×4)] per cycle, from planned cycles (engine.search.Cycle)
+    or recorded ones (engine.records.CycleRecord)."""
     out = []
     for c in cycles:
-        if isinstance(c, dict):
-            p = c["dig_pose"]
-            out.append((p["x_m"], p["y_m"], math.radians(p["theta_deg"]), *c["a_load"]))
-        else:
-            out.append((*map(float, c.pose), *map(float, c.a_load)))
+        pose = c.dig_pose.rad() if hasattr(c, "dig_pose") else tuple(map(float, c.pose))
+        out.append((*pose, *map(float, c.a_load)))
     return out
 
 
@@ -144,10 +140,10 @@ def _engine(job_dict, model, workers: int, out: Path) -> dict:
                        reuse=False)  # each configuration computes its own searches
     wall = time.perf_counter() - t0
     summary = json.loads((out / "job.json").read_text())
-    req = sum(r["predictions"]["requested"] for r in recs.values())
-    comp = sum(r["predictions"]["computed"] for r in recs.values())
+    req = sum(r.predictions.requested for r in recs.values())
+    comp = sum(r.predictions.computed for r in recs.values())
     busy = max(w["busy_s"] for w in summary["workers"])
-    plans = {label: _plan_of(r["cycles"]) for label, r in recs.items()}
+    plans = {label: _plan_of(r.cycles) for label, r in recs.items()}
     return {"wall": wall, "graph": summary["wall_clock_s"], "requested": req, "computed": comp,
             "searches": len(recs), "mem_mb": mem.peak, "mem_split": mem.at_peak,
             "hit_rate": 1 - comp / max(req, 1), "busy": busy, "plans": plans}

@@ -99,12 +99,14 @@ def _first_decision_agrees(hf, model, table, args, first) -> bool:
 
 
 def _job_floor(path: Path) -> str:
-    s = json.loads(path.read_text())
-    busy = [w["busy_s"] for w in s.get("workers", [])]
-    graph = s["wall_clock_s"]
+    from wlplan.engine.records import JobSummary
+
+    s = JobSummary.from_json(json.loads(path.read_text()), path)
+    busy = [w.busy_s for w in s.workers]
+    graph = s.wall_clock_s
     if not busy:
         return f"{path}: no workers recorded (an in-process or fully reused run)"
-    comp = s.get("computed_this_run", {}).get("predictions", 0)
+    comp = s.computed_this_run.predictions if s.computed_this_run else 0
     per = sum(busy) / comp * 1e3 if comp else float("nan")
     return (f"{path}: job graph {graph:.1f} s, {len(busy)} worker(s) busy "
             f"{', '.join(f'{b:.1f}' for b in busy)} s ({sum(busy) / len(busy) / graph:.0%} of "

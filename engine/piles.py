@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from wlplan.engine.schema import option
 from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield
 
@@ -19,8 +20,9 @@ class PileSource:
     path: str | None = None  # .npy file or Zarr store; overrides ``seed``
     array: str | None = None  # array inside a Zarr store (default: the store's root array)
     # pile K of a [n, ny, nx] Zarr array, such as a plan's piles.zarr (K = 0: before the
-    # first loading, K: after K loadings; negative counts from the end, as in Python)
-    index: int | None = None
+    # first loading, K: after K loadings; negative counts from the end, as in Python).
+    # Written in records only where one is given.
+    index: int | None = option(default=None, omit=True, min=None)
 
     def label(self) -> str:
         if self.path is None:

@@ -91,10 +91,11 @@ def _draw_pile(ax, hf: Heightfield, *, region=None, receiver=None, candidates=No
     return im
 
 
-def plot_subtasks(record: dict, path: Path) -> Path:
-    """Per-cycle mass, time and work split by subtask, predicted vs executed (paper Fig. 4)."""
+def plot_subtasks(record, path: Path) -> Path:
+    """Per-cycle mass, time and work split by subtask, predicted vs executed (paper Fig. 4),
+    of a SearchRecord."""
     plt = _pyplot()
-    cycles = record["cycles"]
+    cycles = record.cycles
     n = np.arange(1, len(cycles) + 1)
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), dpi=110, sharex=True)
     colors = {"load": "tab:brown", "vturn1": "tab:orange", "vturn2": "tab:cyan", "dump": "0.6"}
@@ -105,7 +106,7 @@ def plot_subtasks(record: dict, path: Path) -> Path:
         for off, key, hatch in ((-0.2, "predicted", ""), (0.2, "executed", "//")):
             bottom = np.zeros(len(cycles))
             for s, col in colors.items():
-                v = np.array([c[key][s][q] for c in cycles]) * scale
+                v = np.array([getattr(getattr(getattr(c, key), s), q) for c in cycles]) * scale
                 if not v.any():
                     continue
                 ax.bar(n + off, v, 0.38, bottom=bottom, color=col, hatch=hatch, ec="k", lw=0.3,
@@ -113,8 +114,8 @@ def plot_subtasks(record: dict, path: Path) -> Path:
                 bottom += v
         ax.set_ylabel(label)
     axes[2].set_xlabel("cycle (left bar: predicted, right bar, hatched: executed)")
-    axes[0].set_title(f"{record['pile']} · {record['strategy']} d={record['depth']}"
-                      f"{' · closed loop' if record['closed_loop'] else ''}")
+    axes[0].set_title(f"{record.pile} · {record.strategy} d={record.depth}"
+                      f"{' · closed loop' if record.closed_loop else ''}")
     fig.tight_layout()
     # below the axes, in the figure: the tight bbox then grows just enough to hold it
     fig.legend(*axes[1].get_legend_handles_labels(), fontsize=7, ncol=4, loc="upper center",
@@ -122,15 +123,14 @@ def plot_subtasks(record: dict, path: Path) -> Path:
     return _save(fig, plt, path)
 
 
-def plot_dig_sequence(hf: Heightfield, record: dict, path: Path, *, region=None,
+def plot_dig_sequence(hf: Heightfield, record, path: Path, *, region=None,
                       receiver=None) -> Path:
-    """The dig poses in order over the initial pile (paper Fig. 9)."""
+    """The dig poses of a SearchRecord in order over the initial pile (paper Fig. 9)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(10, 5), dpi=110)
     x0, x1, y0, y1 = hf.extent
     ax.imshow(hf.z, origin="lower", extent=(x0, x1, y0, y1), cmap="terrain", vmin=0.0)
-    poses = np.array([[c["dig_pose"]["x_m"], c["dig_pose"]["y_m"],
-                       math.radians(c["dig_pose"]["theta_deg"])] for c in record["cycles"]])
+    poses = np.array([c.dig_pose.rad() for c in record.cycles])
     ax.plot(poses[:, 0], poses[:, 1], "-", color="k", lw=0.8, alpha=0.6)
     sc = ax.scatter(poses[:, 0], poses[:, 1], c=np.arange(len(poses)) + 1, cmap="plasma",
                     s=50, zorder=3, ec="k")
@@ -156,7 +156,7 @@ def plot_dig_sequence(hf: Heightfield, record: dict, path: Path, *, region=None,
     ax.set_aspect("equal")
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
-    ax.set_title(f"dig sequence: {record['strategy']} d={record['depth']}")
+    ax.set_title(f"dig sequence: {record.strategy} d={record.depth}")
     return _save(fig, plt, path)
 
 

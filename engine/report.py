@@ -13,10 +13,15 @@ import logging
 import math
 import re
 from collections import defaultdict
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from wlplan.engine.search import STRATEGIES
+from wlplan.engine.settings import TREE_DEPTH
 from wlplan.engine.tables import table2_rows
+from wlplan.models.atomic import write_text
+from wlplan.models.scenario import HORIZON, WEIGHTS
 
 log = logging.getLogger(__name__)
 
@@ -25,121 +30,25 @@ BASELINES = ("nominal", "max-loading", "greedy")
 CONVERGENCE = 0.002  # a depth "has converged" within 0.2 % of the best mean objective
 
 
-_MISSING = object()
-_NUM = (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v),
-        "a finite number")
-_INT0 = (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0, "an integer ≥ 0")
-_INT1 = (lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 1, "an integer ≥ 1")
-_CORES = (lambda v: v is None or _INT1[0](v), "an integer ≥ 1 or null")
-_MEM = (lambda v: v is None or _NUM[0](v), "a finite number or null")
-_BOOL = (lambda v: isinstance(v, bool), "true or false")
-_STR = (lambda v: isinstance(v, str), "a string")
-_DICT = (lambda v: isinstance(v, dict), "an object")
-_LIST = (lambda v: isinstance(v, list), "a list")
-_DICTS = (lambda v: isinstance(v, list) and all(isinstance(x, dict) for x in v),
-          "a list of objects")
-_PILE = (lambda v: isinstance(v, (str, int)) and not isinstance(v, bool), "a string or integer")
-_WEIGHTS = (lambda v: isinstance(v, list) and len(v) == 3 and all(_NUM[0](x) for x in v),
-            "a list of 3 finite numbers")
-_MTW = ("M_kg", "T_s", "W_J")
-_SUBTASKS = ("load", "vturn1", "vturn2")
+def load_records(folder: Path) -> list:
+    """Every results.json under ``folder`` as a SearchRecord; InputError naming the first
+    one that is not a record, and where in it."""
+    from wlplan.engine.records import SearchRecord
+
+    return [SearchRecord.read(p) for p in sorted(Path(folder).rglob("results.json"))]
 
 
-def _get(p, d: dict, key: str, check, *, at: str = "", optional: bool = False):
-    """``d[key]`` if it passes ``check`` (predicate, what it must be); InputError naming the
-    file and the key path otherwise. None for an absent optional key."""
-    from wlplan.models.errors import InputError
-
-    v = d.get(key, _MISSING)
-    if v is _MISSING and optional:
-        return None
-    if v is _MISSING or not check[0](v):
-        got = "nothing (missing)" if v is _MISSING else repr(v)[:60]
-        raise InputError(f"{p}: {at}{key} must be {check[1]}, got {got}")
-    return v
+def _search_identity(rec):
+    """The search a record is the result of: its key, or for a record written without one
+    (``wlplan plan``) everything the search depends on."""
+    if rec.search_key:
+        return rec.search_key
+    sc = rec.scenario
+    return (str(rec.pile), rec.strategy, rec.depth, len(rec.cycles), rec.closed_loop,
+            sc.weights, rec.world_model, sc.receiver, sc.region)
 
 
-def _check_parts(p, d: dict, at: str, parts, optional=()) -> None:
-    for s in parts:
-        part = _get(p, d, s, _DICT, at=at, optional=s in optional)
-        for q in _MTW if part is not None else ():
-            _get(p, part, q, _NUM, at=f"{at}{s}.")
-
-
-def _check_record(p, rec) -> None:
-    """The structure every record the report reads must hold (SPEC §5)."""
-    from wlplan.engine.search import STRATEGIES
-    from wlplan.models.errors import InputError
-    from wlplan.models.scenario import Region
-
-    if not isinstance(rec, dict):
-        raise InputError(f"{p} is not a wlplan result (not a JSON object)")
-    sc = _get(p, rec, "scenario", _DICT)
-    _get(p, sc, "weights", _WEIGHTS, at="scenario.")
-    for key, fields in (("receiver", ("x_m", "y_m", "theta_deg")),
-                        ("region", ("x_min", "x_max", "y_min", "y_max"))):
-        d = _get(p, sc, key, _DICT, at="scenario.", optional=True)
-        for f in fields if d is not None else ():
-            _get(p, d, f, _NUM, at=f"scenario.{key}.")
-    if isinstance(sc.get("region"), dict):
-        try:
-            Region(*(sc["region"][k] for k in ("x_min", "x_max", "y_min", "y_max")))
-        except InputError as exc:
-            raise InputError(f"{p}: scenario.region: {exc}") from None
-    _get(p, rec, "pile", _PILE)
-    _get(p, rec, "strategy", (lambda v: v in STRATEGIES, f"one of {', '.join(STRATEGIES)}"))
-    _get(p, rec, "depth", _INT1)
-    _get(p, rec, "closed_loop", _BOOL)
-    cycles = _get(p, rec, "cycles", (lambda v: _DICTS[0](v) and len(v) > 0,
-                                     "a non-empty list of objects"))
-    for i, c in enumerate(cycles):
-        at = f"cycles[{i}]."
-        pose = _get(p, c, "dig_pose", _DICT, at=at)
-        for f in ("x_m", "y_m", "theta_deg"):
-            _get(p, pose, f, _NUM, at=f"{at}dig_pose.")
-        _get(p, c, "predictions_requested", _INT0, at=at, optional=True)
-        for kind in ("predicted", "executed"):
-            _check_parts(p, _get(p, c, kind, _DICT, at=at), f"{at}{kind}.",
-                         (*_SUBTASKS, "dump"), optional=("dump",))
-    totals = _get(p, rec, "totals", _DICT)
-    objective = _get(p, rec, "objective", _DICT)
-    predictions = _get(p, rec, "predictions", _DICT)
-    for kind in ("predicted", "executed"):
-        _check_parts(p, _get(p, totals, kind, _DICT, at="totals."), f"totals.{kind}.",
-                     (*_SUBTASKS, "total"))
-        _get(p, objective, kind, _NUM, at="objective.")
-    for kind in ("requested", "computed"):
-        _get(p, predictions, kind, _INT0, at="predictions.")
-
-
-def load_records(folder: Path) -> list[dict]:
-    """Every results.json under ``folder``, checked; InputError naming the first bad one."""
-    from wlplan.models.errors import InputError
-
-    recs = []
-    for p in sorted(Path(folder).rglob("results.json")):
-        try:
-            rec = json.loads(p.read_text())
-        except (OSError, ValueError) as exc:
-            raise InputError(f"{p} is not readable JSON ({exc}); rerun its search or move "
-                             "it aside") from None
-        _check_record(p, rec)
-        rec["_dir"] = str(p.parent)
-        recs.append(rec)
-    return recs
-
-
-def _search_identity(rec: dict):
-    if rec.get("search_key"):
-        return rec["search_key"]
-    sc = rec["scenario"]
-    return (str(rec["pile"]), rec["strategy"], rec["depth"], len(rec["cycles"]),
-            rec["closed_loop"], tuple(sc["weights"]), str(rec.get("world_model")),
-            json.dumps(sc.get("receiver"), sort_keys=True),
-            json.dumps(sc.get("region"), sort_keys=True))
-
-
-def dedupe(recs: list[dict]) -> tuple[list[dict], int]:
+def dedupe(recs: list) -> tuple[list, int]:
     """The records with each search once (a job folder copied under the results folder
     would otherwise weigh its searches twice), and how many copies were dropped."""
     seen, kept = set(), []
@@ -158,7 +67,7 @@ def _pile_order(pile):
 
 
 def _is_default(rec) -> bool:
-    return list(rec["scenario"]["weights"]) == [2.0, 1.0, 1.0]
+    return rec.scenario.weights == WEIGHTS
 
 
 def _row(label: str, values) -> str:
@@ -167,32 +76,31 @@ def _row(label: str, values) -> str:
         for i, v in enumerate(values))
 
 
-def table2(recs: list[dict], horizon: int) -> tuple[str, dict]:
+def table2(recs: list, horizon: int) -> tuple[str, dict]:
     """Markdown Table 2 (mean over piles, then per pile, predicted and executed) and the
     mean numbers behind it: {(strategy, depth, kind): 9 values as table2_rows gives}."""
     groups = defaultdict(list)
     for r in recs:
-        if len(r["cycles"]) == horizon and _is_default(r) and not r["closed_loop"]:
-            if r["strategy"] in BASELINES or (r["strategy"] == "tree" and r["depth"] == 4):
-                groups[(r["strategy"], r["depth"])].append(r)
+        if len(r.cycles) == horizon and _is_default(r) and not r.closed_loop:
+            if r.strategy in BASELINES or (r.strategy == "tree" and r.depth == TREE_DEPTH):
+                groups[(r.strategy, r.depth)].append(r)
     if not any(s in BASELINES for s, _ in groups):
         return (f"No open-loop baseline record ({', '.join(BASELINES)}) with w = [2, 1, 1] "
                 f"at N = {horizon}, so Table 2 is not drawn.\n", {})
-    order = sorted(groups, key=lambda k: (("nominal", "max-loading", "greedy", "tree")
-                                          .index(k[0]), k[1]))
+    order = sorted(groups, key=lambda k: (STRATEGIES.index(k[0]), k[1]))
     cols = ("load M [t] | load T [s] | load W [MJ] | V-turn T [s] | V-turn W [MJ] | "
             "total T [s] | total W [MJ] | Σ wᵀP |")
     lines, numbers = [f"| strategy | | {cols} piles |\n" + "|---" * 11 + "|\n"], {}
     per_pile = [f"\n| pile | strategy | | {cols}\n" + "|---" * 11 + "|\n"]
     for key in order:
-        rs = sorted(groups[key], key=lambda r: _pile_order(r["pile"]))
+        rs = sorted(groups[key], key=lambda r: _pile_order(r.pile))
         rows = np.array([row[2:] for r in rs for row in table2_rows(r)])
         for j, kind in enumerate(("predicted", "executed")):
             numbers[(key[0], key[1], kind)] = mean = rows[j::2].mean(axis=0)
             lines.append(_row(f"{key[0]} d={key[1]} | {kind}", mean) + f" | {len(rs)} |\n")
-        per_pile += [_row(f"{r['pile']} | {row[0]} | {row[1]}", row[2:]) + " |\n"
+        per_pile += [_row(f"{r.pile} | {row[0]} | {row[1]}", row[2:]) + " |\n"
                      for r in rs for row in table2_rows(r)]
-    sets = {tuple(sorted(str(r["pile"]) for r in g)) for g in groups.values()}
+    sets = {tuple(sorted(str(r.pile) for r in g)) for g in groups.values()}
     n = len(next(iter(sets)))
     over = (f"Mean over {n} pile{'s' if n != 1 else ''}" if len(sets) == 1 else
             "Rows are means over different piles (see the piles column; the per-pile "
@@ -200,18 +108,18 @@ def table2(recs: list[dict], horizon: int) -> tuple[str, dict]:
     return f"{over}, N = {horizon}, w = [2, 1, 1].\n\n" + "".join(lines + per_pile), numbers
 
 
-def depth_sweep(recs: list[dict]) -> dict[int, dict]:
+def depth_sweep(recs: list) -> dict[int, dict]:
     """{N: {d: (mean objective executed, predicted, requested, computed, n piles)}}."""
     out: dict[int, dict] = defaultdict(dict)
     groups = defaultdict(list)
     for r in recs:
-        if r["strategy"] == "tree" and _is_default(r) and not r["closed_loop"]:
-            groups[(len(r["cycles"]), r["depth"])].append(r)
+        if r.strategy == "tree" and _is_default(r) and not r.closed_loop:
+            groups[(len(r.cycles), r.depth)].append(r)
     for (n, d), rs in sorted(groups.items()):
-        out[n][d] = (np.mean([r["objective"]["executed"] for r in rs]),
-                     np.mean([r["objective"]["predicted"] for r in rs]),
-                     np.mean([r["predictions"]["requested"] for r in rs]),
-                     np.mean([r["predictions"]["computed"] for r in rs]), len(rs))
+        out[n][d] = (np.mean([r.objective.executed for r in rs]),
+                     np.mean([r.objective.predicted for r in rs]),
+                     np.mean([r.predictions.requested for r in rs]),
+                     np.mean([r.predictions.computed for r in rs]), len(rs))
     return out
 
 
@@ -258,14 +166,14 @@ def _fig_depth(sweeps: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def _fig_per_cycle(recs: list[dict], path: Path, horizon: int) -> None:
+def _fig_per_cycle(recs: list, path: Path, horizon: int) -> None:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4), dpi=110)
     by_d = defaultdict(list)
     for r in recs:
-        if r["strategy"] == "tree" and len(r["cycles"]) == horizon and _is_default(r) \
-                and not r["closed_loop"]:
-            by_d[r["depth"]].append([c.get("predictions_requested", 0) for c in r["cycles"]])
+        if r.strategy == "tree" and len(r.cycles) == horizon and _is_default(r) \
+                and not r.closed_loop:
+            by_d[r.depth].append([c.predictions_requested for c in r.cycles])
     cmap = plt.get_cmap("viridis")
     for i, d in enumerate(sorted(by_d)):
         ax.semilogy(np.arange(1, horizon + 1), np.mean(by_d[d], axis=0), "o-", ms=3,
@@ -278,18 +186,18 @@ def _fig_per_cycle(recs: list[dict], path: Path, horizon: int) -> None:
     plt.close(fig)
 
 
-def _pile_after(rec: dict, k: int, recs: list[dict] = (), kind: str = "executed"):
+def _pile_after(rec, k: int, recs: list = (), kind: str = "executed"):
     """(the ``kind`` pile after min(k, N) loadings, that count) from the stored heightfields,
     or None without them. For k = 0 any record of the same pile will do (they share the
     initial state)."""
     import zarr
     from wlplan.models.heightfield import Heightfield
 
-    p = Path(rec["_dir"]) / "piles.zarr"
+    p = rec.source.parent / "piles.zarr"
     if not p.exists() and k == 0:
-        same = [r for r in recs if r["pile"] == rec["pile"]
-                and (Path(r["_dir"]) / "piles.zarr").exists()]
-        p = Path(same[0]["_dir"]) / "piles.zarr" if same else p
+        same = [r for r in recs if r.pile == rec.pile
+                and (r.source.parent / "piles.zarr").exists()]
+        p = same[0].source.parent / "piles.zarr" if same else p
     if not p.exists():
         return None
     arr = zarr.open_group(str(p), mode="r")[kind]
@@ -297,16 +205,10 @@ def _pile_after(rec: dict, k: int, recs: list[dict] = (), kind: str = "executed"
     return Heightfield(np.asarray(arr[k]), tuple(arr.attrs["origin"]), arr.attrs["cell_m"]), k
 
 
-def _overlay(rec: dict):
-    """(dig region, receiver pose (x m, y m, θ rad)) the record ran with; the reference
-    scenario's where an older record lacks them."""
-    from wlplan.models.scenario import DIG_REGION, RECEIVER_POSE, Region
-
-    sc = rec["scenario"]
-    g = sc.get("region")
-    region = Region(g["x_min"], g["x_max"], g["y_min"], g["y_max"]) if g else DIG_REGION
-    c = sc.get("receiver")
-    return region, ((c["x_m"], c["y_m"], math.radians(c["theta_deg"])) if c else RECEIVER_POSE)
+def _overlay(rec):
+    """(dig region, receiver pose (x m, y m, θ rad)) the record ran with."""
+    sc = rec.scenario
+    return sc.region, sc.receiver.rad()
 
 
 def write_report(folder: Path, out: Path) -> Path:
@@ -326,11 +228,12 @@ def write_report(folder: Path, out: Path) -> Path:
     except InputError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
-        # the checks above should catch every malformed record; name the folder if one slipped
+        # the typed reading above refuses malformed records; whatever still fails names the
+        # folder
         raise InputError(f"{folder}: a record does not have the form the report reads "
                          f"({type(exc).__name__}: {exc})") from None
     path = out / "report.md"
-    path.write_text("".join(md))
+    write_text(path, "".join(md))
     # every figure a run writes is linked from its report: the links name what it wrote
     written = set(re.findall(r"\(figures/([^)/]+\.png)\)", "".join(md)))
     for png in (out / "figures").glob("*.png"):
@@ -342,8 +245,8 @@ def write_report(folder: Path, out: Path) -> Path:
 def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
-    horizons = sorted({len(r["cycles"]) for r in recs}, reverse=True)
-    n_main = 15 if 15 in horizons else horizons[0]
+    horizons = sorted({len(r.cycles) for r in recs}, reverse=True)
+    n_main = HORIZON if HORIZON in horizons else horizons[0]
     dup = (f" {dropped} duplicate record(s) of the same search (found more than once under "
            "the folder) were dropped." if dropped else "")
     md = ["# Study report\n\n",
@@ -386,16 +289,16 @@ def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
 def _figs_for_pile(recs, horizon, fig) -> list[str]:
     from wlplan.engine.plots import plot_dig_sequence, plot_pile_pair, plot_subtasks
 
-    first = sorted({r["pile"] for r in recs}, key=_pile_order)[0]
-    picks = [r for r in recs if r["pile"] == first and len(r["cycles"]) == horizon
-             and _is_default(r) and not r["closed_loop"]]
-    base = [r for r in picks if r["strategy"] in BASELINES]
+    first = sorted({r.pile for r in recs}, key=_pile_order)[0]
+    picks = [r for r in recs if r.pile == first and len(r.cycles) == horizon
+             and _is_default(r) and not r.closed_loop]
+    base = [r for r in picks if r.strategy in BASELINES]
     md = [f"## Pile {first}: piles after loading (Fig. 3) and per-cycle split (Fig. 4)\n\n"]
     if not base:
         md.append(f"No open-loop baseline search of pile {first} with w = [2, 1, 1] at "
                   f"N = {horizon}, so Figs. 3 and 4 are not drawn.\n\n")
-    for r in sorted(base, key=lambda r: BASELINES.index(r["strategy"])):
-        name = r["strategy"]
+    for r in sorted(base, key=lambda r: BASELINES.index(r.strategy)):
+        name = r.strategy
         pred, ex = _pile_after(r, 5, kind="predicted"), _pile_after(r, 5)
         if ex is None:
             md.append(f"No piles.zarr beside the {name} search of pile {first}, so its Fig. 3 "
@@ -414,9 +317,9 @@ def _figs_for_pile(recs, horizon, fig) -> list[str]:
         plot_subtasks(r, fig / f"cycles_{name}.png")
         md.append(f"![{name} cycles](figures/cycles_{name}.png)\n\n")
     for d in (1, 4):
-        tree = [r for r in picks if r["strategy"] in ("tree", "greedy") and r["depth"] == d
-                and (r["strategy"] == "tree" or d == 1)]
-        tree.sort(key=lambda r: r["strategy"] != "tree")
+        tree = [r for r in picks if r.strategy in ("tree", "greedy") and r.depth == d
+                and (r.strategy == "tree" or d == 1)]
+        tree.sort(key=lambda r: r.strategy != "tree")
         md.append(f"### Dig sequence, d = {d} (Fig. 9)\n\n")
         hf = _pile_after(tree[0], 0, recs) if tree else None
         if hf is None:
@@ -434,14 +337,14 @@ def _loops_and_predictions(recs) -> list[str]:
     groups = defaultdict(list)
     for r in recs:
         if _is_default(r):
-            groups[(len(r["cycles"]), r["strategy"], r["depth"], r["closed_loop"])].append(r)
+            groups[(len(r.cycles), r.strategy, r.depth, r.closed_loop)].append(r)
     md = ["## Predicted vs executed, open vs closed loop\n\n",
           "| N | strategy | loop | Σ wᵀP predicted | Σ wᵀP executed | executed − predicted |"
           " executed M [t] | piles |\n", "|---|---|---|---|---|---|---|---|\n"]
     for (n, s, d, cl), rs in sorted(groups.items()):
-        p = np.mean([r["objective"]["predicted"] for r in rs])
-        e = np.mean([r["objective"]["executed"] for r in rs])
-        m = np.mean([r["totals"]["executed"]["load"]["M_kg"] for r in rs]) / 1e3
+        p = np.mean([r.objective.predicted for r in rs])
+        e = np.mean([r.objective.executed for r in rs])
+        m = np.mean([r.totals.executed.load.M_kg for r in rs]) / 1e3
         md.append(f"| {n} | {s} d={d} | {'closed' if cl else 'open'} | {p:.3f} | {e:.3f} | "
                   f"{e - p:+.3f} | {m:.1f} | {len(rs)} |\n")
     return md + ["\n"]
@@ -452,8 +355,8 @@ def _weights(recs) -> list[str]:
     # horizon and loop), for each such setting the job holds more than one w for.
     by_setting = defaultdict(lambda: defaultdict(list))
     for r in recs:
-        setting = (r["strategy"], r["depth"], len(r["cycles"]), r["closed_loop"])
-        by_setting[setting][tuple(r["scenario"]["weights"])].append(r)
+        setting = (r.strategy, r.depth, len(r.cycles), r.closed_loop)
+        by_setting[setting][r.scenario.weights].append(r)
     swept = {k: v for k, v in by_setting.items() if len(v) > 1}
     if not swept:
         return []
@@ -465,48 +368,36 @@ def _weights(recs) -> list[str]:
     for (strategy, depth, n, closed), groups in sorted(swept.items()):
         name = f"{strategy} d={depth}, N={n}, {'closed' if closed else 'open'} loop"
         for w, rs in sorted(groups.items()):
-            cyc = [c for r in rs for c in r["cycles"]]
-            ex = [c["executed"] for c in cyc]
+            cyc = [c for r in rs for c in r.cycles]
+            ex = [c.executed for c in cyc]
             md.append(
                 f"| {name} | {list(w)} | {len(rs)} | "
-                f"{np.mean([e['load']['M_kg'] for e in ex]) / 1e3:.2f} | "
-                f"{np.mean([e['load']['T_s'] for e in ex]):.1f} | "
-                f"{np.mean([e['vturn1']['T_s'] + e['vturn2']['T_s'] for e in ex]):.1f} | "
-                f"{np.mean([sum(e[k]['W_J'] for k in e) for e in ex]) / 1e6:.3f} | "
-                f"{np.mean([c['dig_pose']['x_m'] for c in cyc]):.2f} |\n")
+                f"{np.mean([e.load.M_kg for e in ex]) / 1e3:.2f} | "
+                f"{np.mean([e.load.T_s for e in ex]):.1f} | "
+                f"{np.mean([e.vturn1.T_s + e.vturn2.T_s for e in ex]):.1f} | "
+                f"{np.mean([sum(p.W_J for p in e.parts()) for e in ex]) / 1e6:.3f} | "
+                f"{np.mean([c.dig_pose.x_m for c in cyc]):.2f} |\n")
     return md + ["\n"]
 
 
-def _check_run(p, run: dict, at: str = "") -> None:
-    _get(p, run, "wall_clock_s", _NUM, at=at)
-    _get(p, run, "total_wall_clock_s", _NUM, at=at, optional=True)
-    _get(p, run, "searches", _LIST, at=at, optional=True)
-    _get(p, run, "workers", _LIST, at=at, optional=True)
-    _get(p, run, "reused_searches", _INT0, at=at, optional=True)
-    _get(p, run, "interrupted", _BOOL, at=at, optional=True)
-    if (m := _get(p, run, "machine", _DICT, at=at, optional=True)) is not None:
-        for key, check in (("cpu", _STR), ("cores", _CORES), ("memory_gib", _MEM),
-                           ("python", _STR)):
-            _get(p, m, key, check, at=f"{at}machine.")
-
-
-def _job_summaries(folder) -> list[dict]:
-    """Every job.json under ``folder``, checked; InputError naming the first bad one."""
+def _job_summaries(folder) -> list:
+    """Every job.json under ``folder`` as a JobSummary; InputError naming the first bad one."""
+    from wlplan.engine.records import JobSummary
     from wlplan.models.errors import InputError
 
     jobs = []
     for p in sorted(Path(folder).rglob("job.json")):
         try:
-            j = json.loads(p.read_text())
+            data = json.loads(p.read_text())
         except (OSError, ValueError) as exc:
             raise InputError(f"{p} is not readable JSON ({exc})") from None
-        if not isinstance(j, dict):
-            raise InputError(f"{p} is not a wlplan job summary (not a JSON object)")
-        _check_run(p, j)
-        for i, run in enumerate(_get(p, j, "previous_runs", _DICTS, optional=True) or ()):
-            _check_run(p, run, f"previous_runs[{i}].")
-        jobs.append(j)
+        jobs.append(JobSummary.from_json(data, p))
     return jobs
+
+
+def _run_key(run) -> str:
+    """A run's record less the chain of runs before it: equal for the same run found twice."""
+    return json.dumps(replace(run, previous_runs=()).to_json(), sort_keys=True)
 
 
 def _wall_clock(folder, recs, jobs) -> list[str]:
@@ -516,33 +407,27 @@ def _wall_clock(folder, recs, jobs) -> list[str]:
     # a rerun that reused finished searches keeps the runs that computed them; a run
     # found twice (a job folder copied under the results folder, or chained by two
     # job.json files) is one run: its record, less the chain, is the same
-    runs, seen = [], set()
-    for r in (r for j in jobs for r in (*j.get("previous_runs", []), j)):
-        key = json.dumps({k: v for k, v in r.items() if k != "previous_runs"}, sort_keys=True)
-        if key not in seen:
-            seen.add(key)
-            runs.append(r)
-    jobs = list({json.dumps({k: v for k, v in j.items() if k != "previous_runs"},
-                            sort_keys=True): j for j in jobs}.values())
+    runs = list({_run_key(r): r for j in jobs for r in (*j.previous_runs, j)}.values())
+    jobs = list({_run_key(j): j for j in jobs}.values())
     # a run that reused every search computed nothing and started no workers: count it
     # apart, so the wall-clock and the worker count are those of the runs that computed
-    idle = [r for r in runs if r.get("reused_searches", 0) >= len(r.get("searches", [None]))]
+    idle = [r for r in runs if r.reused_searches >= len(r.searches)]
     busy = [r for r in runs if r not in idle] or runs
-    wall = sum(r.get("total_wall_clock_s", r["wall_clock_s"]) for r in busy)
-    req = sum(r["predictions"]["requested"] for r in recs)
-    comp = sum(r["predictions"]["computed"] for r in recs)
+    wall = sum(r.total_wall_clock_s for r in busy)
+    req = sum(r.predictions.requested for r in recs)
+    comp = sum(r.predictions.computed for r in recs)
     paper = req * PAPER_MS_PER_PREDICTION / 1e3
-    machines = {json.dumps(r["machine"], sort_keys=True) for r in busy if "machine" in r}
+    machines = {json.dumps(r.machine.to_json(), sort_keys=True) for r in busy}
     where = "; ".join(
         f"{m['cpu']}, {m['cores'] or '?'} cores, {m['memory_gib'] or '?'} GiB, "
         f"Python {m['python']}"
         for m in map(json.loads, sorted(machines))) or "not recorded"
-    workers = sorted({len(r.get("workers", [])) for r in busy})
-    stopped = sum(1 for r in busy if r.get("interrupted"))
+    workers = sorted({len(r.workers) for r in busy})
+    stopped = sum(1 for r in busy if r.interrupted)
     resumed = (f", {stopped} of them interrupted and resumed by the next" if stopped else "")
     reruns = "" if not idle or busy is runs else (
         f" {len(idle)} later run(s) reused every search and computed nothing "
-        f"({sum(r.get('total_wall_clock_s', r['wall_clock_s']) for r in idle):.1f} s).")
+        f"({sum(r.total_wall_clock_s for r in idle):.1f} s).")
     return ["## Wall-clock\n\n",
             f"Machine: {where}; Ray workers: {', '.join(map(str, workers))}.\n\n"
             f"Wall-clock of the job(s), start to results written (sum over the {len(busy)} "

@@ -6,6 +6,7 @@ import json
 import logging
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from wlplan.engine.cache import StateCache, state_hash
@@ -13,16 +14,19 @@ from wlplan.engine.coordinator import Coordinator, LocalBackend, RayBackend
 from wlplan.engine.execute import closed_loop, replay
 from wlplan.engine.job import Job
 from wlplan.engine.loaders import load_model, vturn_table_for
-from wlplan.engine.results import (
-    PLOT_FILES,
-    record,
-    scenario_json,
-    write_heightfields,
-    write_json,
-    write_search_outputs,
+from wlplan.engine.records import (
+    Computed,
+    JobSummary,
+    Machine,
+    ScenarioRecord,
+    SearchRecord,
+    Worker,
+    search_record,
 )
+from wlplan.engine.results import PLOT_FILES, write_heightfields, write_json, write_search_outputs
 from wlplan.engine.search import plan
 from wlplan.models.digest import spec_digest
+from wlplan.models.errors import InputError
 from wlplan.models.simulator import SIM_VERSION
 
 log = logging.getLogger(__name__)
@@ -52,8 +56,6 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         spec.check_site(piles[spec.pile])
     cores = os.cpu_count() or 1
     if address is None and workers is not None and workers > cores:
-        from wlplan.models.errors import InputError
-
         # Each worker takes a core; more would only contend, and Ray would start
         # that many worker processes at once (99 of them brought this box to a halt).
         raise InputError(f"--workers {workers} is more than this machine's {cores} cores "
@@ -128,26 +130,18 @@ def _drive(job, out, piles, model, vturn, backend, pool, cache, progress: bool,
         _record_interrupted(job, out, coord, cache, pool, reused, records, t0, t_start)
         raise
     fresh = [records[s.label] for s in todo if s.label in records]
-    summary = {"job": job.name, "searches": list(records), "wall_clock_s": wall,
-               "reused_searches": len(reused),
-               "computed_this_run": {
-                   "predictions": sum(r["predictions"]["computed"] for r in fresh),
-                   "expansions": sum(r["expansions"]["computed"] for r in fresh)},
-               "rounds": coord.rounds, "shared_in_flight": coord.waited,
-               "cache": cache.stats.as_dict(),
-               "workers": [] if pool is None else pool.info(),
-               "machine": machine_info(),
-               "total_wall_clock_s": time.perf_counter() - t_start}
-    earlier = _earlier_runs(out / "job.json", reused=bool(reused),
-                            written={s.label for s in todo if s.label in records})
-    if earlier:
-        summary["previous_runs"] = earlier
+    summary = JobSummary(
+        job=job.name, searches=tuple(records), wall_clock_s=wall, reused_searches=len(reused),
+        computed_this_run=Computed(sum(r.predictions.computed for r in fresh),
+                                   sum(r.expansions.computed for r in fresh)),
+        rounds=coord.rounds, shared_in_flight=coord.waited, cache=replace(cache.stats),
+        workers=() if pool is None else tuple(Worker(**w) for w in pool.info()),
+        machine=Machine.here(), total_wall_clock_s=time.perf_counter() - t_start,
+        previous_runs=_earlier_runs(out / "job.json", reused=bool(reused),
+                                    written={s.label for s in todo if s.label in records}),
+        failed=dict(coord.failed))
+    write_json(out / "job.json", summary.to_json())
     if coord.failed:
-        summary["failed"] = dict(coord.failed)
-    write_json(out / "job.json", summary)
-    if coord.failed:
-        from wlplan.models.errors import InputError
-
         first, why = next(iter(coord.failed.items()))
         raise InputError(f"{len(coord.failed)} of {len(job.searches)} search(es) stopped, "
                          f"first {first}: {why}. The other {len(records)} search(es) "
@@ -182,14 +176,15 @@ def _check_outputs(out: Path, job: Job, *, own_cache: bool) -> None:
 
 def search_key(spec, hf, model_id: str, vturn_id: str, *, plots: bool) -> str:
     """SHA-256 of everything a search's stored result depends on."""
-    what = {"version": SEARCH_VERSION, "label": spec.label, "scenario": scenario_json(spec),
+    what = {"version": SEARCH_VERSION, "label": spec.label,
+            "scenario": ScenarioRecord.of(spec).to_json(),
             "pile_state": state_hash(hf), "strategy": spec.strategy, "depth": spec.depth,
             "closed_loop": spec.closed_loop, "save_piles": spec.save_piles, "plots": plots,
             "model": model_id, "vturn": vturn_id, "simulator": SIM_VERSION}
     return spec_digest(what)
 
 
-def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
+def _finished(out: Path, spec, key: str, *, plots: bool) -> SearchRecord | None:
     """The stored record of this exact search if it finished in ``out``, else None.
 
     results.json is written last (atomically), after the search's piles and plots,
@@ -201,12 +196,11 @@ def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
     if not path.exists():
         return None
     try:
-        rec = json.loads(path.read_text())
-        ok = (isinstance(rec, dict) and rec.get("search_key") == key
-              and len(rec["cycles"]) == spec.horizon)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        log.warning("%s is unreadable (%s); running the search again", path, exc)
+        rec = SearchRecord.read(path)
+    except InputError as exc:
+        log.warning("%s; running the search again", exc)
         return None
+    ok = rec.search_key == key and len(rec.cycles) == spec.horizon
     if not ok:
         return None  # another search's result (the job, model or table changed)
     wanted = ([folder / "piles.zarr"] if spec.save_piles or plots else []) + (
@@ -214,7 +208,7 @@ def _finished(out: Path, spec, key: str, *, plots: bool) -> dict | None:
     return rec if all(p.exists() for p in wanted) else None
 
 
-def _earlier_runs(path: Path, *, reused: bool, written: set[str]) -> list[dict]:
+def _earlier_runs(path: Path, *, reused: bool, written: set[str]) -> tuple[JobSummary, ...]:
     """The runs recorded in an earlier job.json, oldest first, that OUT still owes to.
 
     All of them are kept where this run reused finished searches (they computed
@@ -224,19 +218,18 @@ def _earlier_runs(path: Path, *, reused: bool, written: set[str]) -> list[dict]:
     resumed from what it cached); a run whose every result this run rewrote
     (``--fresh`` on a finished job) is dropped. An unreadable job.json gives none.
     """
+    if not path.exists():
+        return ()
     try:
-        old = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return []
-    if not isinstance(old, dict):
-        return []
-    earlier = old.pop("previous_runs", [])
-    chain = [r for r in (earlier if isinstance(earlier, list) else []) if isinstance(r, dict)]
-    chain.append(old)
+        old = JobSummary.from_json(json.loads(path.read_text()), path)
+    except (OSError, ValueError, InputError) as exc:
+        log.warning("earlier runs in %s not kept (%s)", path, exc)
+        return ()
+    last = replace(old, previous_runs=())
+    chain = (*old.previous_runs, last)
     if reused:
         return chain
-    return [r for r in chain if (r is old and r.get("interrupted"))
-            or set(r.get("searches") or ()) - written]
+    return tuple(r for r in chain if (r is last and r.interrupted) or set(r.searches) - written)
 
 
 def _record_interrupted(job, out: Path, coord, cache, pool, reused: dict, records: dict,
@@ -252,42 +245,18 @@ def _record_interrupted(job, out: Path, coord, cache, pool, reused: dict, record
     except Exception:  # noqa: BLE001 - a dying pool: its counters are lost, the run is not
         workers = []
     now = time.perf_counter()
-    summary = {"job": job.name, "searches": [s.label for s in job.searches],
-               "interrupted": True, "wall_clock_s": now - t0,
-               "reused_searches": len(reused), "rounds": coord.rounds,
-               "cache": cache.stats.as_dict(), "workers": workers,
-               "machine": machine_info(), "total_wall_clock_s": now - t_start}
     # results written before the interrupt (in _finish) replaced their earlier ones
     written = {s.label for s in job.searches if s.label in records and s.label not in reused}
-    earlier = _earlier_runs(out / "job.json", reused=bool(reused), written=written)
-    if earlier:
-        summary["previous_runs"] = earlier
+    summary = JobSummary(
+        job=job.name, searches=tuple(s.label for s in job.searches), interrupted=True,
+        wall_clock_s=now - t0, reused_searches=len(reused), rounds=coord.rounds,
+        cache=replace(cache.stats), workers=tuple(Worker(**w) for w in workers),
+        machine=Machine.here(), total_wall_clock_s=now - t_start,
+        previous_runs=_earlier_runs(out / "job.json", reused=bool(reused), written=written))
     try:
-        write_json(out / "job.json", summary)
+        write_json(out / "job.json", summary.to_json())
     except Exception:  # noqa: BLE001 - the interrupt is what the caller must see
         log.exception("could not record the interrupted run in %s", out / "job.json")
-
-
-def machine_info() -> dict:
-    """Where the driver ran: what a reader needs to compare wall-clocks."""
-    import os
-    import platform
-
-    cpu = ""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    try:
-        mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    except (ValueError, OSError, AttributeError):
-        mem = None  # JSON has no NaN
-    return {"cpu": cpu or platform.processor() or platform.machine(),
-            "cores": os.cpu_count(), "memory_gib": None if mem is None else round(mem, 1),
-            "python": platform.python_version(), "system": platform.system()}
 
 
 def _search(spec, hf, vturn, on_cycle):
@@ -304,12 +273,11 @@ def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall:
         result, executed = result
     else:
         executed = replay(hf, result.cycles, vturn)
-    rec = record(settings=spec, plan=result, executed=executed, counters=counters.as_dict(),
-                 wall_s=wall)
-    rec["world_model"] = model.identity
-    rec["label"] = spec.label
-    rec["search_key"] = key  # lets a rerun reuse this result (run_job, reuse=True)
-    rec["wall_clock_s_job"] = wall  # searches share one job graph: this is the job's time
+    # the search key lets a rerun reuse this result (run_job, reuse=True); the searches
+    # share one job graph, so the wall-clock is the job's
+    rec = search_record(settings=spec, plan=result, executed=executed,
+                        counters=counters.as_dict(), wall_s=wall, world_model=model.identity,
+                        label=spec.label, search_key=key, wall_clock_s_job=wall)
     folder = out / spec.label
     if spec.save_piles and not job.plots:  # with plots, write_search_outputs stores them
         write_heightfields(folder / "piles.zarr",
@@ -319,5 +287,5 @@ def _finish(spec, hf, result, counters, vturn, model, out: Path, job: Job, wall:
     if job.plots:
         write_search_outputs(folder, rec, hf, result, executed, spec)
     else:
-        write_json(folder / "results.json", rec)
+        write_json(folder / "results.json", rec.to_json())
     return rec

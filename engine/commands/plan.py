@@ -60,7 +60,8 @@ def run(args) -> int:
     from wlplan.engine.evaluators import run as drive
     from wlplan.engine.execute import closed_loop, replay
     from wlplan.engine.loaders import load_model, vturn_table_for, vturn_table_path
-    from wlplan.engine.results import check_search_outputs, record, write_search_outputs
+    from wlplan.engine.records import search_record
+    from wlplan.engine.results import check_search_outputs, write_search_outputs
     from wlplan.engine.search import plan
 
     settings = _settings(args)
@@ -90,14 +91,13 @@ def run(args) -> int:
     wall = time.perf_counter() - t0
     if executed is None:
         executed = replay(hf, result.cycles, vturn)
-    rec = record(settings=settings, plan=result, executed=executed,
-                 counters=ev.counters.as_dict(), wall_s=wall)
-    rec["world_model"] = model.identity
     # serial and batched differ in the last float32 bits (a batch's rounding): say which
-    rec["evaluator"] = args.evaluator
+    rec = search_record(settings=settings, plan=result, executed=executed,
+                        counters=ev.counters.as_dict(), wall_s=wall, world_model=model.identity,
+                        evaluator=args.evaluator)
     write_search_outputs(args.out, rec, hf, result, executed, settings)
     if args.json:
-        print(json.dumps(rec, allow_nan=False))
+        print(json.dumps(rec.to_json(), allow_nan=False))
     else:
         print_summary(rec, args.out)
     return 0
@@ -123,16 +123,16 @@ def _settings(args):
                           **given)
 
 
-def print_summary(rec: dict, out: Path) -> None:
-    print(f"{rec['pile']} · {rec['strategy']} d={rec['depth']} · N={len(rec['cycles'])}"
-          f"{' · closed loop' if rec['closed_loop'] else ''}")
+def print_summary(rec, out: Path) -> None:
+    print(f"{rec.pile} · {rec.strategy} d={rec.depth} · N={len(rec.cycles)}"
+          f"{' · closed loop' if rec.closed_loop else ''}")
     print(f"{'':10} {'M [t]':>8} {'T [s]':>8} {'W [MJ]':>8}   (load / V-turns / total)")
     for key in ("predicted", "executed"):
-        t = rec["totals"][key]
-        vt = (t["vturn1"]["T_s"] + t["vturn2"]["T_s"], t["vturn1"]["W_J"] + t["vturn2"]["W_J"])
-        print(f"{key:10} {t['load']['M_kg'] / 1e3:8.1f} {t['load']['T_s']:8.0f} "
-              f"{t['load']['W_J'] / 1e6:8.2f}   V-turns {vt[0]:.0f} s {vt[1] / 1e6:.2f} MJ   "
-              f"total {t['total']['T_s']:.0f} s {t['total']['W_J'] / 1e6:.2f} MJ")
-    p = rec["predictions"]
-    print(f"predictions requested {p['requested']}, computed {p['computed']}; "
-          f"wall-clock {rec['wall_clock_s']:.1f} s; wrote {out}")
+        t = getattr(rec.totals, key)
+        vt = (t.vturn1.T_s + t.vturn2.T_s, t.vturn1.W_J + t.vturn2.W_J)
+        print(f"{key:10} {t.load.M_kg / 1e3:8.1f} {t.load.T_s:8.0f} "
+              f"{t.load.W_J / 1e6:8.2f}   V-turns {vt[0]:.0f} s {vt[1] / 1e6:.2f} MJ   "
+              f"total {t.total.T_s:.0f} s {t.total.W_J / 1e6:.2f} MJ")
+    p = rec.predictions
+    print(f"predictions requested {p.requested}, computed {p.computed}; "
+          f"wall-clock {rec.wall_clock_s:.1f} s; wrote {out}")

@@ -9,9 +9,15 @@ ROOT = Path(__file__).resolve().parents[2]
 def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
     """--quick profiles a tiny search; its check compares with the serial evaluator, and a
     job.json's floor line reports the busiest worker's busy seconds."""
-    job = {"wall_clock_s": 10.0, "computed_this_run": {"predictions": 1000},
-           "workers": [{"busy_s": 6.0}, {"busy_s": 8.0}]}
-    (tmp_path / "job.json").write_text(json.dumps(job))
+    from wlplan.engine.cache import CacheStats
+    from wlplan.engine.records import Computed, JobSummary, Machine, Worker
+
+    workers = tuple(Worker(node_id="n", pid=1, core=i, calls=1, rows=1, busy_s=busy,
+                           fetch_s=0.0, model="m") for i, busy in enumerate((6.0, 8.0)))
+    job = JobSummary(job="j", searches=("s",), wall_clock_s=10.0, reused_searches=0,
+                     computed_this_run=Computed(1000, 0), rounds=1, cache=CacheStats(),
+                     workers=workers, machine=Machine.here(), total_wall_clock_s=11.0)
+    (tmp_path / "job.json").write_text(json.dumps(job.to_json()))
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_floor.py"), "--quick",
                         "--job", str(tmp_path / "job.json")], capture_output=True, text=True,
                        timeout=600, cwd=ROOT)

@@ -102,10 +102,10 @@ def test_job_runs_on_both_nodes_and_matches_in_process(tmp_path, cluster):
     assert set(remote) == set(local)
     for label, rec in local.items():
         got = remote[label]
-        poses = [[c["dig_pose"][k] for k in ("x_m", "y_m", "theta_deg")] for c in got["cycles"]]
-        want = [[c["dig_pose"][k] for k in ("x_m", "y_m", "theta_deg")] for c in rec["cycles"]]
+        poses = [c.dig_pose.rad() for c in got.cycles]
+        want = [c.dig_pose.rad() for c in rec.cycles]
         assert np.allclose(poses, want, rtol=0, atol=1e-9)
-        assert_close(got, rec, label)
+        assert_close(got.to_json(), rec.to_json(), label)
 
 
 @pytest.mark.slow

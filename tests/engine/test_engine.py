@@ -57,23 +57,21 @@ def assert_same_plans(records, serial):
     assert set(records) == set(serial)
     for label, rec in records.items():
         ref = serial[label].cycles
-        assert len(rec["cycles"]) == len(ref)
-        for c, r in zip(rec["cycles"], ref, strict=True):
-            d = c["dig_pose"]
-            pose = [d["x_m"], d["y_m"], np.radians(d["theta_deg"])]
-            assert np.allclose(pose, r.pose, atol=1e-9, rtol=0)
-            assert c["a_load"] == r.a_load.tolist()
-            got = [c["predicted"]["load"][k] for k in ("M_kg", "T_s", "W_J")]
+        assert len(rec.cycles) == len(ref)
+        for c, r in zip(rec.cycles, ref, strict=True):
+            assert np.allclose(c.dig_pose.rad(), r.pose, atol=1e-9, rtol=0)
+            assert list(c.a_load) == r.a_load.tolist()
+            got = [c.predicted.load.M_kg, c.predicted.load.T_s, c.predicted.load.W_J]
             assert np.allclose(got, r.load, rtol=1e-6, atol=0)
-            assert c["q"] == pytest.approx(r.q, rel=1e-6)
+            assert c.q == pytest.approx(r.q, rel=1e-6)
 
 
 def test_in_process_engine_equals_serial(tmp_path, serial):
     records = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
     assert_same_plans(records, serial)
     # Shared subtrees across searches and cycles are computed once.
-    req = sum(r["predictions"]["requested"] for r in records.values())
-    comp = sum(r["predictions"]["computed"] for r in records.values())
+    req = sum(r.predictions.requested for r in records.values())
+    comp = sum(r.predictions.computed for r in records.values())
     assert comp < req
 
 
@@ -90,8 +88,8 @@ def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
     assert summary["shared_in_flight"] > 0
     local = run_job(parse_job(JOB), tmp_path / "local", workers=0, model=MODEL, progress=False)
     for what in ("predictions", "expansions"):
-        assert (sum(r[what]["computed"] for r in records.values())
-                == sum(r[what]["computed"] for r in local.values()))
+        assert (sum(getattr(r, what).computed for r in records.values())
+                == sum(getattr(r, what).computed for r in local.values()))
 
 
 def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
@@ -99,10 +97,10 @@ def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
     # a new results folder on the first run's cache: every search is replayed from it
     again = run_job(parse_job(JOB), tmp_path / "b", workers=0, model=MODEL, progress=False,
                     cache_path=tmp_path / "a" / "cache.zarr")
-    assert all(r["predictions"]["computed"] == 0 for r in again.values())
-    assert all(r["expansions"]["computed"] == 0 for r in again.values())
+    assert all(r.predictions.computed == 0 for r in again.values())
+    assert all(r.expansions.computed == 0 for r in again.values())
     for label in first:
-        assert first[label]["cycles"] == again[label]["cycles"]
+        assert first[label].cycles == again[label].cycles
     assert json.loads((tmp_path / "b" / "job.json").read_text())["reused_searches"] == 0
 
 
@@ -110,7 +108,7 @@ def test_rerun_in_place_reuses_finished_searches(tmp_path, serial):
     first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
     job1 = json.loads((tmp_path / "job.json").read_text())
     again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
-    assert again == json.loads(json.dumps(first))  # read back from results.json, not replayed
+    assert again == first  # read back from results.json as they were written
     job2 = json.loads((tmp_path / "job.json").read_text())
     assert job2["reused_searches"] == len(first) and job2["rounds"] == 0
     assert job2["computed_this_run"] == {"predictions": 0, "expansions": 0}
@@ -120,7 +118,7 @@ def test_rerun_in_place_reuses_finished_searches(tmp_path, serial):
     fresh = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False,
                     reuse=False)
     assert_same_plans(fresh, serial)
-    assert all(r["predictions"]["computed"] == 0 for r in fresh.values())
+    assert all(r.predictions.computed == 0 for r in fresh.values())
     assert "previous_runs" not in json.loads((tmp_path / "job.json").read_text())
 
 
@@ -151,13 +149,13 @@ def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
                     reuse=False)  # replay through the damaged cache
     stats = json.loads((tmp_path / "job.json").read_text())["cache"]
     assert stats["corrupt"] >= 2
-    assert sum(r["predictions"]["computed"] for r in again.values()) > 0
+    assert sum(r.predictions.computed for r in again.values()) > 0
     assert_same_plans(again, serial)
 
 
 def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
     full = run_job(parse_job(JOB), tmp_path / "full", workers=0, model=MODEL, progress=False)
-    full_computed = sum(r["predictions"]["computed"] for r in full.values())
+    full_computed = sum(r.predictions.computed for r in full.values())
     calls = {"n": 0}
     original = coord_mod.LocalBackend.evaluate
 
@@ -178,7 +176,7 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
     assert stopped["cache"]["writes"] > 0  # the first round's answers, kept for the rerun
     monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", original)
     resumed = run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
-    computed = sum(r["predictions"]["computed"] for r in resumed.values())
+    computed = sum(r.predictions.computed for r in resumed.values())
     assert 0 < computed < full_computed
     assert_same_plans(resumed, serial)
     summary = json.loads((tmp_path / "run" / "job.json").read_text())

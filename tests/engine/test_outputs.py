@@ -53,11 +53,16 @@ def fake_plots(monkeypatch):
     return state
 
 
+def _record(data: dict):
+    """A stand-in for a SearchRecord: what write_search_outputs reads of one."""
+    return SimpleNamespace(pile=data["pile"], strategy=data["strategy"], to_json=lambda: data)
+
+
 def _search(level: float):
     """A stand-in for one finished search, heights ``level`` m."""
     hf = Heightfield(np.full((4, 5), level), (0.0, 0.0), 0.1)
     executed = [SimpleNamespace(after=hf)]
-    rec = {"pile": f"p{level}", "strategy": "greedy", "q": level}
+    rec = _record({"pile": f"p{level}", "strategy": "greedy", "q": level})
     return rec, hf, SimpleNamespace(states=[hf, hf]), executed, SimpleNamespace(
         region=None, receiver=None)
 
@@ -99,7 +104,7 @@ def test_a_failed_search_write_leaves_the_previous_outputs(tmp_path, fake_plots,
     fake_plots["tag"] = b"new"
     rec, *rest = _search(2.0)
     if fail == "results.json":
-        rec["q"] = float("inf")  # refused by write_json after everything else moved in
+        rec.to_json()["q"] = float("inf")  # refused by write_json after everything else moved in
     else:
         fake_plots["fail"] = fail
     with pytest.raises((OSError, ValueError)):

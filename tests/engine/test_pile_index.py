@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from wlplan.engine.job import parse_job
 from wlplan.engine.piles import PileSource
-from wlplan.engine.results import scenario_json, write_heightfields
+from wlplan.engine.records import ScenarioRecord
+from wlplan.engine.results import write_heightfields
 from wlplan.engine.settings import SearchSettings
 from wlplan.models.errors import InputError
 from wlplan.models.listup import listup
@@ -69,9 +70,9 @@ def test_index_on_a_single_pile_is_refused(tmp_path):
 
 
 def test_seed_piles_keep_their_search_keys():
-    """A pile without an index is recorded as before the index existed, so finished
+    """A pile without an index is recorded without one, so finished
     searches' keys (and their reuse) do not change."""
-    assert "index" not in scenario_json(SearchSettings())["pile"]
+    assert "index" not in ScenarioRecord.of(SearchSettings()).to_json()["pile"]
 
 
 def test_job_file_pile_index(piles):
@@ -79,7 +80,7 @@ def test_job_file_pile_index(piles):
     job = parse_job({"horizon": 2, "sweep": [{"piles": [
         {"path": str(path), "array": "executed", "index": 1}], "strategies": ["greedy"]}]})
     assert job.searches[0].pile.index == 1
-    assert scenario_json(job.searches[0])["pile"]["index"] == 1
+    assert ScenarioRecord.of(job.searches[0]).to_json()["pile"]["index"] == 1
     for bad in ("1", 1.5, True):
         with pytest.raises(InputError, match="index must be a whole number"):
             parse_job({"horizon": 2, "sweep": [{"piles": [

@@ -4,6 +4,7 @@ import json
 import math
 import re
 import shutil
+from dataclasses import replace
 
 import matplotlib.figure
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from wlplan.engine import report as report_mod
 from wlplan.engine.cli import main
 from wlplan.engine.job import parse_job
+from wlplan.engine.records import Pose, SearchRecord
 from wlplan.engine.report import write_report
 from wlplan.engine.runner import run_job
 from wlplan.engine.tables import table2_rows
@@ -60,9 +62,9 @@ def _set(rec, keys, value):
 
 def test_per_pile_table2_has_predicted_and_executed_rows(study, tmp_path):
     text = write_report(study, tmp_path / "r").read_text()
-    rec = json.loads((study / GREEDY).read_text())
+    rec = SearchRecord.read(study / GREEDY)
     for row in table2_rows(rec):
-        want = report_mod._row(f"{rec['pile']} | {row[0]} | {row[1]}", row[2:]) + " |"
+        want = report_mod._row(f"{rec.pile} | {row[0]} | {row[1]}", row[2:]) + " |"
         assert want in text
     assert "Mean over 2 piles, N = 2" in text
     assert re.search(r"\| greedy d=1 \| executed \|( [0-9.]+ \|){8} 2 \|", text)
@@ -268,7 +270,7 @@ def test_figure_readability(study, tmp_path, monkeypatch):
     from wlplan.models.heightfield import Heightfield
 
     figs = _figures(monkeypatch)
-    rec = json.loads((study / GREEDY).read_text())
+    rec = SearchRecord.read(study / GREEDY)
     plot_subtasks(rec, tmp_path / "cycles.png")
     fig = figs.pop()
     assert len(fig.legends) == 1 and all(ax.get_legend() is None for ax in fig.axes)
@@ -279,8 +281,8 @@ def test_figure_readability(study, tmp_path, monkeypatch):
     poses = np.array([[0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.1, 1.1, 0.0], [1.0, 0.9, 0.0],
                       [4.0, 2.0, 1.0]])
     assert [c for _, _, c in _label_spots(poses, 0.5)] == [[1], [2, 3, 4], [5]]
-    rec["cycles"] = [{**rec["cycles"][0], "dig_pose": {"x_m": x, "y_m": y, "theta_deg": 0.0}}
-                     for x, y, _ in poses]
+    rec = replace(rec, cycles=tuple(replace(rec.cycles[0], dig_pose=Pose(x, y, 0.0))
+                                    for x, y, _ in poses))
     hf = Heightfield(np.zeros((20, 40)), (-16.0, -6.0), 0.8)
     plot_dig_sequence(hf, rec, tmp_path / "seq.png", region=DIG_REGION, receiver=RECEIVER_POSE)
     ax = figs.pop().axes[0]
