@@ -26,6 +26,7 @@ naming the key.
 
 from __future__ import annotations
 
+import json
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -96,8 +97,55 @@ def parse_job(data: dict, *, base: Path = Path("."), name: str = "job") -> Job:
                     "files different names")
     if not searches:
         raise InputError("job: no searches (empty piles or strategies)")
-    return Job(name=str(data.get("name", name)), model=model, searches=tuple(searches.values()),
-               plots=_bool(data.get("plots", False), "plots"), source=data)
+    name = str(data.get("name", name))
+    return Job(name=name, model=model, searches=tuple(searches.values()),
+               plots=_bool(data.get("plots", False), "plots"),
+               source=_resolved({**data, "name": name}, base))
+
+
+def job_file_text(job: Job) -> str:
+    """The job file that reruns ``job`` from any folder (pile paths absolute), as TOML."""
+    tables = job.source.get("sweep", [])
+    lines = [f"{k} = {_toml(v)}" for k, v in job.source.items() if k != "sweep"]
+    for sw in tables:
+        lines += ["", "[[sweep]]", *(f"{k} = {_toml(v)}" for k, v in sw.items())]
+    return "\n".join(lines) + "\n"
+
+
+def _resolved(data: dict, base: Path) -> dict:
+    """``data`` with the paths of its pile tables made absolute (they are read relative to
+    the job file's folder)."""
+    def pile(p):
+        if isinstance(p, dict) and isinstance(p.get("path"), str):
+            return {**p, "path": str((base / p["path"]).resolve())}
+        return p
+
+    def piles(d: dict) -> dict:
+        v = d.get("piles")
+        if v is None:
+            return d
+        return {**d, "piles": [pile(p) for p in v] if isinstance(v, list) else pile(v)}
+
+    out = piles(dict(data))
+    if isinstance(out.get("sweep"), list):
+        out["sweep"] = [piles(sw) for sw in out["sweep"]]
+    return out
+
+
+def _toml(v) -> str:
+    """A TOML value: the job file's values are numbers, strings, booleans, lists and
+    inline tables (a pile given by path)."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a TOML basic string
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{json.dumps(k)} = {_toml(x)}" for k, x in v.items()) + "}"
+    raise TypeError(f"no TOML form for {v!r}")
 
 
 def _sweep(sw: dict, top: dict, base: Path, where: str):

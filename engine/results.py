@@ -1,5 +1,11 @@
-"""A search's results folder: ``results.json``, per-cycle heightfields (Zarr) and plots,
-each written whole or not at all (SPEC §5; the record's type is ``engine.records``)."""
+"""Results folders, each output written whole or not at all (SPEC §5).
+
+A job's OUT holds ``job.json`` (``engine.summary``), ``job.toml`` (the job file, to rerun
+it), the state cache ``cache.zarr``, V-turn tables for other sites in ``vturn_cache``
+and one folder per search (its label); a search's folder holds ``results.json`` (an
+``engine.records.SearchRecord``), the per-cycle heightfields ``piles.zarr`` and, with
+plots, three PNGs.
+"""
 
 from __future__ import annotations
 
@@ -43,6 +49,47 @@ def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float)
                                   chunks=(1, *z.shape[1:]))
             a[...] = z
             a.attrs.update({"origin": list(origin), "cell_m": cell, "axis0": "cycle (0 = H_1)"})
+
+
+# What OUT holds besides the searches' folders: name -> whether it is a folder
+_JOB_OUTPUTS = {"job.json": False, "job.toml": False, "cache.zarr": True, "vturn_cache": True}
+
+
+def check_job_outputs(out: Path, labels, *, own_cache: bool) -> None:
+    """Refuse, before any work, an output in OUT that nothing could replace: a file where
+    a folder goes or the reverse (found only after hours of compute otherwise).
+    ``labels``: the searches' folders; ``own_cache``: the run keeps its cache in OUT."""
+    from wlplan.models.errors import InputError
+
+    for name, folder in _JOB_OUTPUTS.items():
+        if name == "cache.zarr" and not own_cache:
+            continue  # --cache elsewhere: OUT/cache.zarr is not this run's
+        p = out / name
+        if os.path.lexists(p) and p.is_dir() != folder:
+            raise InputError(f"{p} exists and is {'not ' if folder else ''}a folder; move it "
+                             "aside")
+    for label in labels:
+        rel = Path(label)
+        for part in [*reversed(rel.parents)][1:] + [rel]:  # seed-0, seed-0/N15, ...
+            p = out / part
+            if os.path.lexists(p) and not p.is_dir():
+                raise InputError(f"{p} exists and is not a folder (the results of "
+                                 f"{label} go there); move it aside")
+        check_search_outputs(out / label)
+
+
+def save_search(folder: Path, rec, hf, result, executed, settings, *, plots: bool) -> None:
+    """Write one finished search into ``folder``: ``rec`` (its SearchRecord) last, after
+    its heightfields (if ``settings.save_piles``) and, with ``plots``, its PNGs."""
+    if plots:  # with plots, the heightfields are always kept
+        write_search_outputs(folder, rec, hf, result, executed, settings)
+        return
+    if settings.save_piles:
+        write_heightfields(folder / "piles.zarr",
+                           {"predicted": result.states,
+                            "executed": [hf] + [e.after for e in executed]},
+                           hf.origin, hf.cell)
+    write_json(folder / "results.json", rec.to_json())
 
 
 def check_search_outputs(out: Path) -> None:

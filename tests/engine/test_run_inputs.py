@@ -54,6 +54,7 @@ def test_horizon_is_bounded():
 
 @pytest.mark.parametrize("where, make, message", [
     ("job.json", "dir", "job.json exists and is a folder"),
+    ("job.toml", "dir", "job.toml exists and is a folder"),
     ("cache.zarr", "file", "cache.zarr exists and is not a folder"),
     ("vturn_cache", "file", "vturn_cache exists and is not a folder"),
     ("seed-0", "file", "seed-0 exists and is not a folder"),
@@ -84,3 +85,25 @@ def test_job_json_keeps_the_runs_whose_results_are_still_there(tmp_path):
     run_job(parse_job(TINY), out, workers=0, model=MODEL, progress=False, reuse=False)
     third = json.loads((out / "job.json").read_text())
     assert [r["searches"] for r in third["previous_runs"]] == [second["searches"]]
+
+
+def test_the_results_folder_holds_the_job_file_that_reruns_it(tmp_path):
+    """OUT/job.toml is the job as run, its pile paths absolute: run from anywhere, it plans
+    the same searches to the same results."""
+    from wlplan.engine.job import job_file_text, load_job
+    from wlplan.models.pile import reference_pile
+
+    (tmp_path / "jobs").mkdir()
+    np.save(tmp_path / "jobs" / "mine.npy", reference_pile(2).z)
+    (tmp_path / "jobs" / "j.toml").write_text(
+        'model = "oracle"\nhorizon = 1\n[[sweep]]\npiles = [0, {path = "mine.npy"}]\n'
+        'strategies = ["greedy", "nominal"]\n')
+    job = load_job(tmp_path / "jobs" / "j.toml")
+    first = run_job(job, tmp_path / "out", workers=0, model=MODEL, progress=False)
+    saved = tmp_path / "out" / "job.toml"
+    assert saved.read_text() == job_file_text(job)
+    again = load_job(saved)
+    assert again.name == "j" and [s.label for s in again.searches] == list(first)
+    assert str(tmp_path / "jobs" / "mine.npy") in saved.read_text()
+    rerun = run_job(again, tmp_path / "elsewhere", workers=0, model=MODEL, progress=False)
+    assert [r.cycles for r in rerun.values()] == [r.cycles for r in first.values()]
