@@ -48,10 +48,10 @@ def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
 
 
 def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
-    """A state's key and its stored checksum come from one SHA-256 pass (engine.cache
-    ._hash_state): both must equal what separate passes give, so stores written
-    before stay readable and a state read from disk keeps its key."""
-    from wlplan.engine.cache import _digest
+    """A state's key and its stored checksum come from one SHA-256 pass
+    (engine.cache.keys.state_digests): both must equal what separate passes give, so
+    every store stays readable and a state read from disk keeps its key."""
+    from wlplan.engine.cache.keys import checksum
     from wlplan.models.heightfield import Heightfield
 
     hf = reference_pile(2)
@@ -60,7 +60,7 @@ def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
     cache.put_child("a" * 64, fresh)
     cache.flush()
     line = (tmp_path / "c.zarr" / "index.jsonl").read_text().splitlines()[0]
-    assert f'"h": "{_digest(hf.z)}"' in line
+    assert f'"h": "{checksum(hf.z)}"' in line
     again = StateCache(tmp_path / "c.zarr").get_child("a" * 64, hf)
     assert "_content_hash" in again.__dict__  # finished from the checksum's pass
     import hashlib
@@ -68,7 +68,7 @@ def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
     key = hashlib.sha256(hf.z.tobytes() + repr((hf.z.shape, hf.origin, hf.cell)).encode())
     check = hashlib.sha256(hf.z.tobytes() + repr((hf.z.dtype.str, hf.z.shape)).encode())
     assert again.__dict__["_content_hash"] == state_hash(fresh) == key.hexdigest()
-    assert _digest(hf.z) == check.hexdigest()
+    assert checksum(hf.z) == check.hexdigest()
 
 
 def _cands(v):
@@ -132,10 +132,10 @@ def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
     first few are named, every one is counted (and recomputed by the caller)."""
     import logging
 
-    from wlplan.engine.cache import _CORRUPT_LOGGED
+    from wlplan.engine.cache.store import CORRUPT_LOGGED
 
     a = StateCache(tmp_path / "c.zarr")
-    for i in range(_CORRUPT_LOGGED + 4):
+    for i in range(CORRUPT_LOGGED + 4):
         a.put_eval(f"{i:064x}", _cands(float(i)))
     a.flush()
     for f in (tmp_path / "c.zarr" / "evals").glob("seg-*/c/**/*"):
@@ -143,7 +143,7 @@ def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
             f.write_bytes(b"garbage")
     fresh = StateCache(tmp_path / "c.zarr")
     with caplog.at_level(logging.WARNING, logger="wlplan.engine.cache"):
-        assert all(fresh.get_eval(f"{i:064x}") is None for i in range(_CORRUPT_LOGGED + 4))
-    assert fresh.stats.corrupt == _CORRUPT_LOGGED + 4
+        assert all(fresh.get_eval(f"{i:064x}") is None for i in range(CORRUPT_LOGGED + 4))
+    assert fresh.stats.corrupt == CORRUPT_LOGGED + 4
     lines = [r for r in caplog.records if "is corrupt" in r.getMessage()]
-    assert len(lines) == _CORRUPT_LOGGED and "counted in job.json" in lines[-1].getMessage()
+    assert len(lines) == CORRUPT_LOGGED and "counted in job.json" in lines[-1].getMessage()
