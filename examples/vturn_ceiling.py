@@ -39,7 +39,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wlplan.models import vturn as V  # noqa: E402
+from wlplan.models.jit import jit  # noqa: E402
 from wlplan.models.scenario import RECEIVER_POSE  # noqa: E402
+from wlplan.models.vturn import optimiser, paths  # noqa: E402
 from wlplan.models.vturn_table import DEFAULT_GRID, TableGrid  # noqa: E402
 
 from benchmarks.bench_vturn import random_queries  # noqa: E402  (the benchmark's poses)
@@ -50,11 +52,12 @@ LOOKUPS = ("interpolated", "exact")
 LIMIT = 0.03  # the issue's max relative error
 
 
-@V._jit
+@jit
 def _sector_minima_multi(coef, prm, base, sectors, scan_a, scan_b, scan_p, starts, xtol,
                          ftol, maxfev):
-    """[sectors, 4]: (objective, a m, b m, φ rad) per sector, as ``V._sector_minima`` but
-    scanning headings too and running Powell from the ``starts`` best scan points.
+    """[sectors, 4]: (objective, a m, b m, φ rad) per sector, as the shipped search
+    (``models.vturn.optimiser.sector_minima``) but scanning headings too and running
+    Powell from the ``starts`` best scan points.
 
     With (5, 5, 1, 1) it is the shipped search step for step (the first best start).
     """
@@ -71,13 +74,13 @@ def _sector_minima_multi(coef, prm, base, sectors, scan_a, scan_b, scan_p, start
                     ua = math.asin(2.0 * (i + 0.5) / scan_a - 1.0)
                     ub = math.asin(2.0 * (j + 0.5) / scan_b - 1.0)
                     up = math.asin(2.0 * (q + 0.5) / scan_p - 1.0) if scan_p > 1 else 0.0
-                    fs[m] = V._objective(coef, prm, ua, ub, up)
+                    fs[m] = optimiser._objective(coef, prm, ua, ub, up)
                     us[m, 0], us[m, 1], us[m, 2] = ua, ub, up
                     m += 1
         order = np.argsort(fs, kind="mergesort")  # stable: the first best scan point first
         best, bx = math.inf, np.zeros(3)
         for s in range(min(starts, n)):
-            x, f, _ = V._powell(coef, prm, us[order[s]].copy(), xtol, ftol, maxfev)
+            x, f, _ = optimiser._powell(coef, prm, us[order[s]].copy(), xtol, ftol, maxfev)
             if f < best:
                 best, bx = f, x
         out[k, 0] = best
@@ -102,7 +105,7 @@ def branches(pose, search: str) -> np.ndarray:
     """[2, sectors, 4]: (objective, a m, b m, φ − reverse axis rad) per V-turn and branch."""
     out = []
     for start, end, mags in _legs_of(pose):
-        coef, prm, base = V._search_arrays(start, end, mags, P)
+        coef, prm, base = paths._search_arrays(start, end, mags, P)
         r = _sector_minima_multi(coef, prm, base, P.sectors, *SEARCHES[search], P.xtol,
                                  P.ftol, P.maxfev)
         r[:, 3] -= base
@@ -112,20 +115,20 @@ def branches(pose, search: str) -> np.ndarray:
 
 def objective_at(start, end, mags, abp) -> float:
     """The exact objective (with the heading-cone penalty) at switch-back abp = (a, b, φ rel)."""
-    coef, prm, base = V._search_arrays(start, end, mags, P)
+    coef, prm, base = paths._search_arrays(start, end, mags, P)
     prm[12], prm[13] = base + abp[2], 0.0
     u0 = math.asin(min(max((abp[0] - prm[10]) / prm[11], -1.0), 1.0))
     u1 = math.asin(min(max(abp[1] / prm[11], -1.0), 1.0))
-    return float(V._objective(coef, prm, u0, u1, 0.0))
+    return float(optimiser._objective(coef, prm, u0, u1, 0.0))
 
 
 def time_work(start, end, mags, abp, mass: float, approach: bool) -> tuple[float, float]:
     """(s, J) of the V-turn through switch-back abp, legs integrated directly."""
-    o, e_rev, e_lat = V._box_frame(np.asarray(start, dtype=float))
+    o, e_rev, e_lat = paths._box_frame(np.asarray(start, dtype=float))
     base = math.atan2(e_rev[1], e_rev[0])
     xy = o + abp[0] * e_rev + abp[1] * e_lat
     switch = np.array([xy[0], xy[1], math.remainder(base + abp[2], 2 * math.pi)])
-    lengths = V._arc_lengths(V._leg_controls(start, switch, end, mags), P.n_length)
+    lengths = paths._arc_lengths(paths._leg_controls(start, switch, end, mags), P.n_length)
     (t0, w0), (t1, w1) = (V.leg_time_work(L, mass, approach=approach and i == 1, p=P)
                           for i, L in enumerate(lengths))
     return t0 + t1, w0 + w1

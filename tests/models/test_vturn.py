@@ -13,13 +13,7 @@ from scipy.optimize import minimize
 from wlplan.models.driveline import engine_power
 from wlplan.models.errors import InputError
 from wlplan.models.vturn import (
-    _KNOTS,
     DEFAULT_PARAMS,
-    _box_frame,
-    _Energy,
-    _objective,
-    _powell,
-    _search_arrays,
     best_branch,
     dump_machine_pose,
     leg_profile,
@@ -31,6 +25,8 @@ from wlplan.models.vturn import (
     vturn_paths,
     vturn_paths_branches,
 )
+from wlplan.models.vturn.optimiser import _objective, _powell
+from wlplan.models.vturn.paths import _KNOTS, _box_frame, _Energy, _search_arrays
 
 P = DEFAULT_PARAMS
 
