@@ -1,4 +1,4 @@
-"""Serial search vs the distributed engine, side by side in one run (issue 6 benchmarks).
+"""Serial search vs the distributed engine, side by side in one run (docs/benchmarks.md).
 
     python benchmarks/bench_engine.py [--quick] [--model neural|oracle]
 
@@ -10,8 +10,8 @@ Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
 (Ray's raylet, GCS, object store and workers), sampled once a second. PSS splits
-shared pages between the processes that map them; the earlier per-process peak
-RSS counted the object store and torch's libraries once per process. ``--quick`` shrinks both to a
+shared pages between the processes that map them (a sum of per-process RSS would count
+the object store and torch's libraries once per process). ``--quick`` shrinks both to a
 smoke test (N = 2, two piles) so the test suite can run this script.
 """
 
@@ -174,7 +174,7 @@ def main(argv=None) -> int:
     if args.serial_from:
         t_serial, n_serial = args.serial_from[0], int(args.serial_from[1])
         serial_plan = None
-        print("    (serial figure reused from an earlier run, not re-timed)")
+        print("    (serial figure given with --serial-from, not re-timed)")
     else:
         t_serial, n_serial, serial_plan = _serial(model, table, horizon, depth)
     wrong = []  # correctness: the engine must make the serial search's decisions

@@ -1,4 +1,4 @@
-"""Benchmark the V-turn model and its look-up table (issue 3).
+"""Benchmark the V-turn model and its look-up table (docs/vturn.md, docs/benchmarks.md).
 
 Measures, in one run on this machine:
 1. the direct model's cost per pose (models.vturn.vturn_cost);
@@ -10,7 +10,7 @@ Measures, in one run on this machine:
 Then checks (exit 1 if one fails): the look-up at grid nodes against the direct
 model recomputed there (all nodes of --quick's tiny grid, 24 of the full one),
 at every node against the table's stored node optima, and (full run only) the
-off-node medians against the issue's 1 %.
+off-node medians against the 1 % goal.
 
     python benchmarks/bench_vturn.py              # full: ~1-3 min on 2 cores
     python benchmarks/bench_vturn.py --quick      # tiny grid, a few poses: seconds
@@ -136,7 +136,7 @@ def main(argv=None) -> int:
               f"y={p[1]:.2f} m, theta={math.degrees(p[2]):.1f} deg, "
               f"mass={acc['masses'][i]:.0f} kg")
     # Correctness, not speed: at the nodes the look-up must give the direct model's values
-    # it was built from (to 1.5e-3, docs/vturn.md), and off the nodes the issue's median.
+    # it was built from (to 1.5e-3, docs/vturn.md), and off the nodes the 1 % median goal.
     g = table.grid
     nodes = g.poses()
     node_mass = np.resize(np.asarray(g.mass), len(nodes))

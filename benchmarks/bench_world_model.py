@@ -5,7 +5,7 @@
 Candidates are distinct (pile, pose) pairs — listup poses of four reference
 piles, each jittered so no two share a window — so the per-pose work (cutout,
 encoder, descent) is all counted. The paper's figures: ~45 ms per candidate for
-ψ + optimal action, 2.5 ms per Φ expansion; the issue's goal is ≤ 0.5 ms per
+ψ + optimal action, 2.5 ms per Φ expansion; the goal here is ≤ 0.5 ms per
 candidate batched. What is timed is also checked (exit 1 if not): batched equals
 one at a time, and ψ's loaded mass is close to the simulator's.
 """

@@ -137,8 +137,8 @@ class Coordinator:
         self.cache = cache if cache is not None else StateCache(None)
         self.batch_rows = batch_rows
         # A Zarr segment costs ~10 ms to create whatever its size, and rounds can be ~50 ms:
-        # writing every round cost a fifth of a one-search job. A killed run loses at most
-        # this many seconds of work.
+        # writing every round would cost a fifth of a one-search job. A killed run loses at
+        # most this many seconds of work.
         self.flush_every_s = flush_every_s
         self.rounds = 0
         self.failed: dict[str, str] = {}  # label -> why a search stopped (InputError)
@@ -312,8 +312,8 @@ class Coordinator:
             return None
         items = list(todo.items())
         # A Φ expansion weighs as 4 candidate rows: a worker's Φ activations and the states
-        # it holds for a call grow with the batch (256 per call measured 1.25 GB per worker,
-        # 64 per call costs no throughput).
+        # it holds for a call grow with the batch (256 per call take 1.25 GB per worker;
+        # 64 per call cost no throughput).
         step = self._batches(len(items), 4.0)
         batches, owners = [], []
         for i in range(0, len(items), step):

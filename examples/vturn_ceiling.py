@@ -1,4 +1,4 @@
-"""How close can *any* look-up table come to the direct V-turn model? (issue 3)
+"""How close can *any* look-up table come to the direct V-turn model? (docs/vturn.md)
 
 The table is asked to match the direct model within 3 % (max) at ≥ 200 random
 poses. This script measures how far that is possible with tables better than the
@@ -49,7 +49,7 @@ from benchmarks.bench_vturn import random_queries  # noqa: E402  (the benchmark'
 # (scan along the box's reverse axis, across it, over the sector's headings; Powell starts)
 SEARCHES = {"shipped": (5, 5, 1, 1), "thorough": (15, 15, 5, 8)}
 LOOKUPS = ("interpolated", "exact")
-LIMIT = 0.03  # the issue's max relative error
+LIMIT = 0.03  # the table's goal: max relative error
 
 
 @jit
