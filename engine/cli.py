@@ -50,8 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-# Python 3.11's argparse takes only -5 and -.5 for negative numbers: `--dig 2 3 -1e1`
-# failed with "expected 3 arguments", -1e1 read as an unknown option. Newer argparse
+# Python 3.11's argparse takes only -5 and -.5 for negative numbers: on its own it fails
+# `--dig 2 3 -1e1` with "expected 3 arguments", -1e1 read as an unknown option. Newer argparse
 # uses the first pattern itself; -inf and -nan are let through so that finite_float
 # names them. No sub-command has options that look like these.
 _NEGATIVE_NUMBER = re.compile(r"-\.?\d|-(inf|nan)", re.IGNORECASE)
