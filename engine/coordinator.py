@@ -4,7 +4,8 @@ Each search is the very generator the serial evaluator drives
 (``engine.search.plan`` / ``engine.execute.closed_loop``). Per round, the
 coordinator collects the pending request of every live search, deduplicates
 them against each other and the cache, cuts what is left into batches for the
-backend (in-process, or Ray actors), stores the answers in the cache and sends
+backend (``workers.backends``: in-process, or Ray actors), stores the answers in
+the cache and sends
 each search its own answer. With Ray workers and several searches the
 searches form two groups whose rounds alternate (see :class:`Coordinator`), so
 this process's own work overlaps the workers'. Progress lives in the cache, so
@@ -23,81 +24,10 @@ import numpy as np
 from wlplan.engine.cache import StateCache, eval_key, expand_key, state_hash
 from wlplan.engine.evaluators import Counters
 from wlplan.engine.search import Evaluate, Expand
-from wlplan.models.candidates import Candidates, Settings
+from wlplan.models.candidates import Candidates
 from wlplan.models.heightfield import Heightfield
-from wlplan.workers import evaluation
 
 log = logging.getLogger(__name__)
-
-
-class LocalBackend:
-    """Batches computed in this process (no Ray): for tests and one-core runs.
-
-    ``evaluate`` / ``expand`` compute at once; ``gather`` hands back what they did.
-    """
-
-    pipelined = False  # nothing to overlap: the coordinator runs one round at a time
-
-    def __init__(self, model, vturn):
-        self.model, self.vturn = model, vturn
-
-    def __len__(self) -> int:
-        return 1
-
-    def evaluate(self, batches: list[tuple[list, Settings]]) -> list[list[np.ndarray]]:
-        return [evaluation.evaluate_states(self.model, self.vturn, states, s)
-                for states, s in batches]
-
-    def expand(self, batches: list[tuple[list, np.ndarray, np.ndarray]]) -> list[list]:
-        return [[h.z for h in evaluation.expand_states(self.model, states, p, a)]
-                for states, p, a in batches]
-
-    def gather(self, pending):
-        return pending
-
-    def end_round(self) -> None:
-        pass
-
-
-class RayBackend:
-    """Batches sent to a :class:`workers.pool.WorkerPool`; states travel by reference.
-
-    ``evaluate`` / ``expand`` only submit (they return the calls in flight);
-    ``gather`` waits for them, so the coordinator can prepare one group of searches
-    while the workers compute another's.
-    """
-
-    pipelined = True
-
-    def __init__(self, pool):
-        self.pool = pool
-
-    def __len__(self) -> int:
-        return len(self.pool)
-
-    def evaluate(self, batches):
-        return "evaluate", batches, [
-            self.pool.submit("evaluate", *self._put(states), s)
-            for states, s in batches]
-
-    def expand(self, batches):
-        return "expand", batches, [self.pool.submit("expand", *self._put(states), p, a)
-                                   for states, p, a in batches]
-
-    def gather(self, pending):
-        kind, batches, futs = pending
-        got = self.pool.gather(futs)
-        if kind == "evaluate":
-            return got
-        # Workers send back only the changed box of each child (workers.evaluation.diff_patch).
-        return [[evaluation.apply_patch(h.z, patch) for h, patch in zip(b[0], g, strict=True)]
-                for b, g in zip(batches, got, strict=True)]
-
-    def _put(self, states) -> tuple[list, list]:
-        return self.pool.put([(state_hash(h), h) for h in states])
-
-    def end_round(self) -> None:
-        self.pool.end_round()
 
 
 @dataclass

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from wlplan.engine import summary
-from wlplan.engine.cache import StateCache
-from wlplan.engine.coordinator import Coordinator, LocalBackend, RayBackend
+from wlplan.engine.cache import StateCache, state_hash
+from wlplan.engine.coordinator import Coordinator
 from wlplan.engine.execute import closed_loop, replay
 from wlplan.engine.job import Job, job_file_text
 from wlplan.engine.loaders import load_model, vturn_table_for
@@ -23,6 +23,7 @@ from wlplan.engine.reuse import finished, search_key
 from wlplan.engine.search import plan
 from wlplan.models.atomic import write_text
 from wlplan.models.errors import InputError
+from wlplan.workers.backends import LocalBackend, RayBackend
 
 
 def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | None = None,
@@ -74,7 +75,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         from wlplan.workers.pool import WorkerPool
 
         pool = WorkerPool(model, vturn, workers=workers, address=address)
-        backend = RayBackend(pool)
+        backend = RayBackend(pool, state_hash)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "job.toml", job_file_text(job))  # the folder alone reruns the job
     cache = cache if cache is not None else StateCache(out / "cache.zarr")

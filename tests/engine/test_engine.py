@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from wlplan.engine import coordinator as coord_mod
-from wlplan.engine.cache import StateCache
+from wlplan.engine.cache import StateCache, state_hash
 from wlplan.engine.evaluators import SerialEvaluator, run
 from wlplan.engine.job import parse_job
 from wlplan.engine.runner import run_job
@@ -17,6 +17,7 @@ from wlplan.engine.search import plan
 from wlplan.models.pile import reference_pile
 from wlplan.models.vturn_table import VTurnTable
 from wlplan.models.world_model import OracleWorldModel
+from wlplan.workers import backends
 
 # The simulator as world model, with two candidate actions: exact and cheap (~16 ms/prediction).
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5], [0.4, 0.5, 0.5, 0.0]]))
@@ -157,7 +158,7 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
     full = run_job(parse_job(JOB), tmp_path / "full", workers=0, model=MODEL, progress=False)
     full_computed = sum(r.predictions.computed for r in full.values())
     calls = {"n": 0}
-    original = coord_mod.LocalBackend.evaluate
+    original = backends.LocalBackend.evaluate
 
     def dying(self, batches):
         calls["n"] += 1
@@ -165,7 +166,7 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
             raise KeyboardInterrupt  # the run is killed here
         return original(self, batches)
 
-    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", dying)
+    monkeypatch.setattr(backends.LocalBackend, "evaluate", dying)
     with pytest.raises(KeyboardInterrupt):
         run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
     # the stopped run's time is recorded, for the resumed run to chain
@@ -174,7 +175,7 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
     assert stopped["total_wall_clock_s"] >= stopped["wall_clock_s"] > 0
     assert stopped["searches"] == [s.label for s in parse_job(JOB).searches]
     assert stopped["cache"]["writes"] > 0  # the first round's answers, kept for the rerun
-    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", original)
+    monkeypatch.setattr(backends.LocalBackend, "evaluate", original)
     resumed = run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
     computed = sum(r.predictions.computed for r in resumed.values())
     assert 0 < computed < full_computed
@@ -190,7 +191,7 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
 
     pool = WorkerPool(MODEL, table, workers=2)
     pid_before = pool.info()[0]["pid"]
-    backend = coord_mod.RayBackend(pool)
+    backend = backends.RayBackend(pool, state_hash)
     rounds = {"n": 0}
     original = backend.evaluate
 

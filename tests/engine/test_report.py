@@ -3,11 +3,11 @@ import re
 
 import numpy as np
 import pytest
-from wlplan.engine import coordinator as coord_mod
 from wlplan.engine.job import parse_job
 from wlplan.engine.report import write_report
 from wlplan.engine.runner import run_job
 from wlplan.models.world_model import OracleWorldModel
+from wlplan.workers import backends
 
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
 
@@ -62,7 +62,7 @@ def test_wall_clock_counts_the_runs_that_computed_reused_results(tmp_path):
 def test_wall_clock_counts_an_interrupted_run(tmp_path, monkeypatch):
     job = {"model": "oracle", "horizon": 2, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
     out = tmp_path / "run"
-    original = coord_mod.LocalBackend.evaluate
+    original = backends.LocalBackend.evaluate
     calls = {"n": 0}
 
     def dying(self, batches):
@@ -71,10 +71,10 @@ def test_wall_clock_counts_an_interrupted_run(tmp_path, monkeypatch):
             raise KeyboardInterrupt
         return original(self, batches)
 
-    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", dying)
+    monkeypatch.setattr(backends.LocalBackend, "evaluate", dying)
     with pytest.raises(KeyboardInterrupt):
         run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)
-    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", original)
+    monkeypatch.setattr(backends.LocalBackend, "evaluate", original)
     run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)
     summary = json.loads((out / "job.json").read_text())
     runs = [*summary["previous_runs"], summary]
