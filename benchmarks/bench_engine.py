@@ -12,7 +12,8 @@ largest proportional set size (PSS) of the driver and every process under it
 (Ray's raylet, GCS, object store and workers), sampled once a second. PSS splits
 shared pages between the processes that map them (a sum of per-process RSS would count
 the object store and torch's libraries once per process). ``--quick`` shrinks both to a
-smoke test (N = 2, two piles) so the test suite can run this script.
+smoke test (N = 2, two piles, (a) with 2 workers only, one Ray for all configurations) so
+the test suite can run this script.
 """
 
 from __future__ import annotations
@@ -125,14 +126,16 @@ class _PeakMemory(threading.Thread):
         self.join()
 
 
-def _engine(job_dict, model, workers: int, out: Path) -> dict:
+def _engine(job_dict, model, workers: int, out: Path, *, own_ray: bool = True) -> dict:
+    """One configuration's run; ``own_ray``: it pays for starting its own Ray (as a user's
+    job does), else it runs on the Ray already up."""
     import json
 
     import ray
     from wlplan.engine.job import parse_job
     from wlplan.engine.runner import run_job
 
-    if ray.is_initialized():  # every configuration pays for starting its own Ray
+    if own_ray and ray.is_initialized():
         ray.shutdown()
     t0 = time.perf_counter()
     with _PeakMemory() as mem:
@@ -186,8 +189,8 @@ def main(argv=None) -> int:
     job_a = {"model": args.model, "horizon": horizon,
              "sweep": [{"piles": [0], "strategies": ["tree"], "depths": [depth]}]}
     with tempfile.TemporaryDirectory() as tmp:
-        for workers in (1, 2):
-            r = _engine(job_a, model, workers, Path(tmp) / f"a{workers}")
+        for workers in (2,) if args.quick else (1, 2):
+            r = _engine(job_a, model, workers, Path(tmp) / f"a{workers}", own_ray=not args.quick)
             print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
                   f"{r['graph']:.2f} s, busiest worker {r['busy']:.2f} s)  requested "
                   f"{r['requested']}, computed {r['computed']} (hit rate "
@@ -205,7 +208,7 @@ def main(argv=None) -> int:
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
         plans_b = {}
         for workers in (1, 2):
-            r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}")
+            r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}", own_ray=not args.quick)
             plans_b[workers] = r["plans"]
             est = r["requested"] * per_pred
             print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
@@ -221,7 +224,7 @@ def main(argv=None) -> int:
             wrong.append("(b): 1 and 2 workers planned differently")
     if serial_plan is None:
         # no serial plan to hold (a) against; the two engine runs still must agree
-        if not _same_plan(plans_a[1], plans_a[2]):
+        if len(plans_a) > 1 and not _same_plan(plans_a[1], plans_a[2]):
             wrong.append("(a): 1 and 2 workers planned differently")
         what = ("check: (a) not checked against the serial search (--serial-from gives no serial "
                 "plan), 1 vs 2 workers agree in (a) and (b)")
