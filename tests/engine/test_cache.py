@@ -106,11 +106,13 @@ def test_an_append_after_a_torn_index_line_is_kept(tmp_path):
     assert np.array_equal(fresh.get_eval("b" * 64).to_rows(), _cands(2.0).to_rows())
 
 
-def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
+def test_prune_removes_unindexed_segments_first(tmp_path):
     """A segment no index line points to (a killed run's) is garbage: prune takes it
-    before any entry, and `wlplan cache` names it."""
+    before any entry, and `wlplan cache` names it (run as users run it: the command's
+    smoke test)."""
     from wlplan.engine.cache import unindexed_segments
-    from wlplan.engine.cli import main
+
+    from tests.cli import wlplan_process
 
     a = StateCache(tmp_path / "c.zarr")
     a.put_eval("a" * 64, _cands(1.0))
@@ -119,8 +121,9 @@ def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
     stray.mkdir()
     (stray / "c").write_bytes(b"\0" * 200_000)
     assert unindexed_segments(tmp_path / "c.zarr") == [stray]
-    assert main(["cache", str(tmp_path / "c.zarr")]) == 0
-    assert "1 unindexed segments left by interrupted runs" in capsys.readouterr().out
+    r = wlplan_process("cache", tmp_path / "c.zarr")
+    assert r.returncode == 0, r.stderr
+    assert "1 unindexed segments left by interrupted runs" in r.stdout
     removed, _ = prune(tmp_path / "c.zarr", 100_000)
     assert removed == 1 and not stray.exists()
     kept = StateCache(tmp_path / "c.zarr").get_eval("a" * 64)

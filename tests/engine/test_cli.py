@@ -6,17 +6,11 @@ import sys
 import numpy as np
 import pytest
 
-
-def wlplan(*args, cwd=None):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run(
-        [sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True, text=True, env=env,
-        cwd=cwd, timeout=300,
-    )
+from tests.cli import wlplan, wlplan_process
 
 
 def test_simulate_json_balances_volume():
-    r = wlplan("simulate", "--seed", "0", "--candidate", "3", "--json")
+    r = wlplan_process("simulate", "--seed", "0", "--candidate", "3", "--json")
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     v = out["volume_m3"]
@@ -70,11 +64,12 @@ def test_bad_pile_files(tmp_path):
 
 
 def test_pile_renders_png(tmp_path):
-    r = wlplan("pile", "--seed", "2", "--out", str(tmp_path / "p.png"))
+    r = wlplan_process("pile", "--seed", "2", "--out", str(tmp_path / "p.png"))
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "p.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.usefixtures("unrendered_figures")  # the plots are plan's test's
 def test_demo_runs_the_reference_scenario_as_one_job(tmp_path):
     # A short horizon with the simulator as world model keeps this quick; the real demo
     # (N = 15, shipped networks) is the README's first command.
@@ -86,8 +81,9 @@ def test_demo_runs_the_reference_scenario_as_one_job(tmp_path):
     recs = sorted((tmp_path / "demo").glob("seed-0/N1/*/results.json"))
     assert len(recs) == 4
     assert (tmp_path / "demo" / "job.json").exists()
-    again = wlplan("demo", "--out", str(tmp_path / "demo"), "--cycles", "1", "--model",
-                   "oracle", "--workers", "0")
+    # the rerun in a process of its own, as users run it (the command's smoke test)
+    again = wlplan_process("demo", "--out", str(tmp_path / "demo"), "--cycles", "1", "--model",
+                           "oracle", "--workers", "0")
     assert again.returncode == 0 and "4 of them finished earlier and reused" in again.stdout
     table = [line for line in r.stdout.splitlines() if "predicted" in line or "executed" in line]
     assert table and all(line in again.stdout for line in table)

@@ -19,6 +19,8 @@ from wlplan.models.vturn_table import VTurnTable
 from wlplan.models.world_model import OracleWorldModel
 from wlplan.workers import backends
 
+from tests.cli import ENV, wlplan, wlplan_process
+
 # The simulator as world model, with two candidate actions: exact and cheap (~16 ms/prediction).
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5], [0.4, 0.5, 0.5, 0.0]]))
 JOB = {"model": "oracle", "horizon": 2,
@@ -232,13 +234,6 @@ def test_memory_cache_is_bounded_and_gives_back_exact_states():
         assert np.array_equal(cache.get_child(f"{i:064x}", hf).z, states[i].z)
 
 
-def wlplan(*args, cwd, **extra_env):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
-               **extra_env)
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=300)
-
-
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -290,14 +285,25 @@ def test_ray_address_from_the_environment_is_checked_like_address(tmp_path):
     assert not Path(tmp_path / "out").exists()
 
 
-def test_a_leftover_ray_address_outside_a_ray_job_runs_embedded(tmp_path):
+def test_a_leftover_ray_address_outside_a_ray_job_runs_embedded(tmp_path, monkeypatch,
+                                                              ray_two_cpus):
     """RAY_ADDRESS exported in a shell (the dashboard URL, for `ray job submit`) does not
     turn a plain local run into a join: it says so and runs on its own Ray."""
+    from wlplan.engine import runner
+
+    addresses, real = [], runner.run_job
+
+    def spy(*args, **kw):
+        addresses.append(kw["address"])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(runner, "run_job", spy)
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
     r = wlplan("run", "job.toml", "--out", "out", "--workers", "1", "--quiet", cwd=tmp_path,
                RAY_ADDRESS="http://127.0.0.1:9")
     assert r.returncode == 0, r.stderr
     assert "not a Ray job: starting an embedded Ray" in r.stderr
+    assert addresses == [None]  # no join: the embedded Ray
     assert len(json.loads((tmp_path / "out" / "job.json").read_text())["workers"]) == 1
 
 
@@ -348,9 +354,9 @@ def test_an_address_where_no_ray_head_answers_fails_within_the_timeout(tmp_path)
     threading.Thread(target=lambda: [accepted.append(server.accept()) for _ in range(8)],
                      daemon=True).start()
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
-    try:
-        r = wlplan("run", "job.toml", "--out", "out", "--address", f"127.0.0.1:{port}",
-                   cwd=tmp_path, WLPLAN_CONNECT_TIMEOUT_S="3")
+    try:  # a process of its own: the connect thread it gives up on stays behind
+        r = wlplan_process("run", "job.toml", "--out", "out", "--address", f"127.0.0.1:{port}",
+                           cwd=tmp_path, WLPLAN_CONNECT_TIMEOUT_S="3")
     finally:
         server.close()
     assert r.returncode == 2 and "no Ray cluster answered" in r.stderr
@@ -436,9 +442,9 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
     import time
 
     (tmp_path / "job.toml").write_text(
-        'model = "neural"\nhorizon = 8\n[[sweep]]\npiles = [0, 1]\n'
+        'model = "neural"\nhorizon = 5\n[[sweep]]\npiles = [0, 1]\n'
         'strategies = ["greedy", "tree"]\ndepths = [4]\n')
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    env = dict(os.environ, **ENV)
     # Not --quiet: the progress bar on stderr says when cycles are being computed.
     proc = subprocess.Popen([sys.executable, "-m", "wlplan.engine.cli", "run", "job.toml", "--out",
                              "out", "--workers", "1"], cwd=tmp_path, env=env,
@@ -449,9 +455,9 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
     reader.start()
     seen: dict[int, str] = {}  # every process below the CLI while it ran
     try:
-        # One cycle done (the bar at k/32, k >= 1): Ray and the worker are up, the job is
-        # mid-way (it takes ~5 s here, the first cycle ~0.3 s) and the cache holds answers.
-        done_one = re.compile(rb"\| *[1-9][0-9]*/32 \[")
+        # One cycle done (the bar at k/20, k >= 1): Ray and the worker are up, the job is
+        # mid-way (it takes ~3 s here, the first cycle ~0.3 s) and the cache holds answers.
+        done_one = re.compile(rb"\| *[1-9][0-9]*/20 \[")
         deadline = time.monotonic() + 180
         while not done_one.search(b"".join(err_chunks)):
             assert proc.poll() is None, b"".join(err_chunks).decode(errors="replace")
@@ -485,5 +491,8 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
             except ProcessLookupError:
                 pass
         proc.stderr.close()
-    r = wlplan("run", "job.toml", "--out", "out", "--quiet", "--workers", "1", cwd=tmp_path)
+    # resumed from what the stopped run cached (in this process: no Ray needed for that)
+    r = wlplan("run", "job.toml", "--out", "out", "--quiet", "--workers", "0", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "out" / "job.json").read_text())["previous_runs"][-1][
+        "interrupted"] is True

@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -15,11 +13,7 @@ from wlplan.engine.results import PLOT_FILES, write_heightfields, write_json, wr
 from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield
 
-
-def wlplan(*args, cwd=None):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=300)
+from tests.cli import wlplan
 
 
 def _umask() -> int:

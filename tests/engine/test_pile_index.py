@@ -1,9 +1,6 @@
 """Planning from a pile inside a plan's own piles.zarr ([N+1, ny, nx]): --array and --index."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -16,6 +13,8 @@ from wlplan.models.errors import InputError
 from wlplan.models.listup import listup
 from wlplan.models.pile import reference_pile
 from wlplan.models.simulator import simulate
+
+from tests.cli import wlplan
 
 
 @pytest.fixture(scope="module")
@@ -87,15 +86,9 @@ def test_job_file_pile_index(piles):
                 {"path": str(path), "array": "executed", "index": bad}]}]})
 
 
-def _wlplan(*args):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
-                          text=True, env=env, timeout=300)
-
-
 def test_cli_simulates_from_a_pile_of_a_plan(piles):
     path, z = piles
-    r = _wlplan("simulate", "--pile", str(path), "--array", "predicted", "--index", "1",
+    r = wlplan("simulate", "--pile", str(path), "--array", "predicted", "--index", "1",
                 "--candidate", "0", "--json")
     assert r.returncode == 0, r.stderr
     from wlplan.models.heightfield import Heightfield
@@ -103,7 +96,7 @@ def test_cli_simulates_from_a_pile_of_a_plan(piles):
     hf = Heightfield(z[1], reference_pile(0).origin, reference_pile(0).cell)
     want = simulate(hf, listup(hf)[0], (1.0, 0.0, 0.5, 0.5))
     assert json.loads(r.stdout)["mass_kg"] == pytest.approx(want.mass)
-    r = _wlplan("simulate", "--seed", "0", "--index", "1")
+    r = wlplan("simulate", "--seed", "0", "--index", "1")
     assert r.returncode == 2 and "--index picks a pile inside a Zarr --pile store" in r.stderr
-    r = _wlplan("pile", "--pile", str(path), "--array", "executed", "--out", "x.png")
+    r = wlplan("pile", "--pile", str(path), "--array", "executed", "--out", "x.png")
     assert r.returncode == 2 and "pick one with --index K" in r.stderr

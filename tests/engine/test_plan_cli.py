@@ -1,25 +1,19 @@
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import zarr
 
-
-def wlplan(*args, cwd=None):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=600)
+from tests.cli import wlplan, wlplan_process
 
 
 @pytest.mark.parametrize("closed", [False, True])
 def test_plan_writes_results_heightfields_and_plots(tmp_path, closed):
+    """Open loop in a process of its own (the command's smoke test), closed in this one."""
     out = tmp_path / "run"
     args = ["plan", "--model", "oracle", "--strategy", "greedy", "--cycles", "2", "--out",
             str(out), "--json"] + (["--closed-loop"] if closed else [])
-    r = wlplan(*args)
+    r = wlplan(*args) if closed else wlplan_process(*args, timeout=600)
     assert r.returncode == 0, r.stderr
     rec = json.loads(r.stdout)
     assert rec == json.loads((out / "results.json").read_text())

@@ -9,6 +9,8 @@ from wlplan.engine.runner import run_job
 from wlplan.models.world_model import OracleWorldModel
 from wlplan.workers import backends
 
+from tests.cli import wlplan_process
+
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
 
 
@@ -26,7 +28,11 @@ def results(tmp_path_factory):
 
 
 def test_report_numbers_come_from_the_results(results, tmp_path):
-    path = write_report(results, tmp_path / "report")
+    """`wlplan report` as users run it (a process of its own: the command's smoke test)."""
+    r = wlplan_process("report", results, "--out", tmp_path / "report")
+    assert r.returncode == 0, r.stderr
+    path = tmp_path / "report" / "report.md"
+    assert r.stdout.strip() == f"wrote {path}"
     text = path.read_text()
     for title in ("Table 2", "Fig. 5", "Fig. 6", "Fig. 9", "open vs closed", "Weight sweep",
                   "Wall-clock"):
@@ -41,6 +47,7 @@ def test_report_numbers_come_from_the_results(results, tmp_path):
         assert (tmp_path / "report" / "figures" / png).exists()
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_wall_clock_counts_the_runs_that_computed_reused_results(tmp_path):
     job = {"model": "oracle", "horizon": 1, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
     out = tmp_path / "run"
@@ -59,6 +66,7 @@ def test_wall_clock_counts_the_runs_that_computed_reused_results(tmp_path):
     assert again and float(again.group(1)) == pytest.approx(rerun["total_wall_clock_s"], abs=0.1)
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_wall_clock_counts_an_interrupted_run(tmp_path, monkeypatch):
     job = {"model": "oracle", "horizon": 2, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
     out = tmp_path / "run"
@@ -86,6 +94,7 @@ def test_wall_clock_counts_an_interrupted_run(tmp_path, monkeypatch):
         sum(r["total_wall_clock_s"] for r in runs), abs=0.1)
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_wall_clock_counts_a_copied_job_folder_once(tmp_path):
     """Records of a copied job folder are de-duplicated; its job.json must be too."""
     import shutil

@@ -60,6 +60,7 @@ def _set(rec, keys, value):
         rec[last] = value
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_per_pile_table2_has_predicted_and_executed_rows(study, tmp_path):
     text = write_report(study, tmp_path / "r").read_text()
     rec = SearchRecord.read(study / GREEDY)
@@ -70,6 +71,7 @@ def test_per_pile_table2_has_predicted_and_executed_rows(study, tmp_path):
     assert re.search(r"\| greedy d=1 \| executed \|( [0-9.]+ \|){8} 2 \|", text)
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_mean_table2_says_when_rows_cover_different_piles(copy, tmp_path):
     shutil.rmtree(copy / "seed-1/N2/greedy-d1")
     text = write_report(copy, tmp_path / "r").read_text()
@@ -78,6 +80,7 @@ def test_mean_table2_says_when_rows_cover_different_piles(copy, tmp_path):
     assert re.search(r"\| nominal d=1 \| executed \|( [0-9.]+ \|){8} 2 \|", text)
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_a_search_found_twice_counts_once(study, copy, tmp_path, caplog):
     shutil.copytree(copy / "seed-0", copy / "backup" / "seed-0")
     for p in (copy / GREEDY, copy / "backup" / GREEDY):  # older records: the fallback key
@@ -156,11 +159,13 @@ def test_a_malformed_job_summary_is_an_input_error(copy, tmp_path, keys, value, 
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_unknown_memory_is_fine(copy, tmp_path):
     _edit(copy / "job.json", lambda j: _set(j, ("machine", "memory_gib"), None))
     assert "Machine: " in write_report(copy, tmp_path / "r").read_text()
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_an_error_building_the_report_names_the_folder(copy, tmp_path, monkeypatch):
     def broken(recs):
         raise KeyError("vturn3")
@@ -183,6 +188,7 @@ def _calls(monkeypatch, name):
     return calls
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_figures_use_the_records_receiver_and_region(copy, tmp_path, monkeypatch):
     def move(r):
         r["scenario"]["receiver"] = {"x_m": -10.0, "y_m": -2.0, "theta_deg": 45.0}
@@ -217,6 +223,7 @@ def test_fig3_shows_predicted_and_executed_after_the_last_loading(study, tmp_pat
     np.testing.assert_array_equal(right.z, store["executed"][2])
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_missing_inputs_are_named_not_skipped(copy, tmp_path):
     (copy / "job.json").unlink()
     shutil.rmtree(copy / "seed-0/N2/nominal-d1/piles.zarr")
@@ -233,6 +240,7 @@ def test_missing_inputs_are_named_not_skipped(copy, tmp_path):
     assert not list((tmp_path / "r/figures").glob("dig_sequence_*.png"))
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_table2_without_baselines_says_so(copy, tmp_path):
     for p in copy.rglob("results.json"):
         _edit(p, lambda r: r["scenario"].update(weights=[2.0, 1.0, 4.0]))

@@ -5,34 +5,30 @@ import sys
 
 import pytest
 
+from tests.cli import wlplan, wlplan_process
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
-def wlplan(*args, cwd=None):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
-    return subprocess.run(
-        [sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True, text=True, env=env,
-        cwd=cwd or ROOT, timeout=300,
-    )
-
-
 def test_dataset_train_eval_model_round_trip(tmp_path):
+    """Each of the three commands once in a process of its own (their smoke test)."""
     data, weights = tmp_path / "d.zarr", tmp_path / "w"
-    r = wlplan("dataset", "--samples", "48", "--per-pile", "12", "--seed", "3", "--quiet",
-               "--out", str(data))
+    r = wlplan_process("dataset", "--samples", "48", "--per-pile", "12", "--seed", "3",
+                       "--quiet", "--out", str(data))
     assert r.returncode == 0, r.stderr
     assert "48 loadings on 4 piles" in r.stdout
     r = wlplan("dataset", "--samples", "48", "--per-pile", "12", "--seed", "3", "--quiet",
-               "--out", str(data))
+               "--out", str(data))  # in this process: the resume only
     assert r.returncode == 0 and "0 piles computed now" in r.stdout  # resumed: nothing to do
-    r = wlplan("train", "--data", str(data), "--out", str(weights), "--epochs-psi", "1",
-               "--epochs-phi", "1", "--quiet")
+    # one torch thread: two on a shared 2-core machine thrash (10 s against 4)
+    r = wlplan_process("train", "--data", str(data), "--out", str(weights), "--epochs-psi",
+                       "1", "--epochs-phi", "1", "--threads", "1", "--quiet")
     assert r.returncode == 0, r.stderr
     assert "psi relative error" in r.stdout
     assert {p.name for p in weights.iterdir()} == {"phi.pt", "psi.pt", "world_model.json",
                                                  "train_log.json"}
-    r = wlplan("eval-model", "--samples", "6", "--seed", "2", "--rollout", "2", "--json",
-               "--weights", str(weights))
+    r = wlplan_process("eval-model", "--samples", "6", "--seed", "2", "--rollout", "2",
+                       "--json", "--weights", str(weights))
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["accuracy"]["n"] == 6 and len(out["rollout"]["steps"]) == 2

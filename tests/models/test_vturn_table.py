@@ -3,7 +3,6 @@
 import dataclasses
 import json
 import math
-import os
 import subprocess
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -24,6 +23,8 @@ from wlplan.models.vturn_table import (
     build_table,
     table_hash,
 )
+
+from tests.cli import wlplan, wlplan_process
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = TableGrid.regular(x=(0.0, 2.0, 2), y=(1.0, 3.0, 2), theta_deg=(80.0, 100.0, 2),
@@ -247,18 +248,15 @@ def test_shipped_table_matches_direct_model_on_random_poses():
 # --- entry points, run as users run them ------------------------------------------------------
 
 
-def _wlplan(*args):
-    env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "MPLBACKEND": "Agg"}
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", "vturn", *args], cwd=ROOT,
-                          capture_output=True, text=True, env=env, timeout=120)
-
-
 def test_cli_text_json_and_plot(tmp_path):
-    r = _wlplan("--dig", "1", "2", "85", "--mass", "4.3")
+    """The text table in a process of its own (the command's smoke test), JSON and plot
+    in this one."""
+    r = wlplan_process("vturn", "--dig", "1", "2", "85", "--mass", "4.3", cwd=ROOT,
+                       MPLBACKEND="Agg", timeout=120)
     assert r.returncode == 0, r.stderr
     assert "V1 time [s]" in r.stdout and "direct" in r.stdout and "table" in r.stdout
     png = tmp_path / "v.png"
-    r = _wlplan("--dig", "1", "2", "85", "--json", "--plot", str(png))
+    r = wlplan("vturn", "--dig", "1", "2", "85", "--json", "--plot", str(png))
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert set(out["direct"]) == {"t1_s", "w1_MJ", "t2_s", "w2_MJ"}
@@ -269,7 +267,7 @@ def test_cli_text_json_and_plot(tmp_path):
 @pytest.mark.parametrize("args", [("--dig", "30", "2", "90"), ("--dig", "1", "2", "nan"),
                                   ("--dig", "1", "2", "90", "--mass", "-1")])
 def test_cli_bad_input_is_one_line_exit_2(args):
-    r = _wlplan(*args)
+    r = wlplan("vturn", *args)
     assert r.returncode == 2
     assert "Traceback" not in r.stderr
     assert r.stderr.strip().splitlines()[-1].startswith("wlplan vturn: error:")
