@@ -68,11 +68,16 @@ class EvaluationWorker:
         # model and vturn arrive through the object store (Ray resolves the references):
         # every worker gets its own copy, on whatever node it runs, with no shared paths.
         self.core = _pin(index) if pin else None
-        import cv2
-        import torch
+        import sys
 
-        torch.set_num_threads(1)
+        import cv2
+
         cv2.setNumThreads(1)
+        # One thread per worker: the parallelism is one worker per core. The neural world
+        # model brings torch with it (unpickled before this runs); a model without it (the
+        # simulator oracle) does not pay ~2 s for importing torch.
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(1)
         self.model, self.vturn = model, vturn
         self.calls = 0
         self.rows = 0
