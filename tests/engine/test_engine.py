@@ -69,8 +69,23 @@ def assert_same_plans(records, serial):
             assert c.q == pytest.approx(r.q, rel=1e-6)
 
 
-def test_in_process_engine_equals_serial(tmp_path, serial):
-    records = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """(folder, records) of JOB run once in this process: the finished job the rerun tests
+    start from (each on a copy of the folder)."""
+    out = tmp_path_factory.mktemp("finished") / "out"
+    return out, run_job(parse_job(JOB), out, workers=0, model=MODEL, progress=False)
+
+
+def _copy(finished, to: Path):
+    import shutil
+
+    shutil.copytree(finished[0], to)
+    return finished[1]
+
+
+def test_in_process_engine_equals_serial(finished, serial):
+    records = finished[1]
     assert_same_plans(records, serial)
     # Shared subtrees across searches and cycles are computed once.
     req = sum(r.predictions.requested for r in records.values())
@@ -79,7 +94,7 @@ def test_in_process_engine_equals_serial(tmp_path, serial):
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
+def test_ray_engine_equals_serial(tmp_path, serial, finished, ray_two_cpus, workers):
     records = run_job(parse_job(JOB), tmp_path, workers=workers, model=MODEL, progress=False)
     assert_same_plans(records, serial)
     summary = json.loads((tmp_path / "job.json").read_text())
@@ -89,14 +104,14 @@ def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
     # of a pile share its first evaluation, which the later group took from the earlier
     # one's round in flight: every entry was still computed once, as in one process.
     assert summary["shared_in_flight"] > 0
-    local = run_job(parse_job(JOB), tmp_path / "local", workers=0, model=MODEL, progress=False)
+    local = finished[1]  # the same job in one process
     for what in ("predictions", "expansions"):
         assert (sum(getattr(r, what).computed for r in records.values())
                 == sum(getattr(r, what).computed for r in local.values()))
 
 
-def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
-    first = run_job(parse_job(JOB), tmp_path / "a", workers=0, model=MODEL, progress=False)
+def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, finished):
+    first = _copy(finished, tmp_path / "a")
     # a new results folder on the first run's cache: every search is replayed from it
     again = run_job(parse_job(JOB), tmp_path / "b", workers=0, model=MODEL, progress=False,
                     cache_path=tmp_path / "a" / "cache.zarr")
@@ -107,8 +122,9 @@ def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
     assert json.loads((tmp_path / "b" / "job.json").read_text())["reused_searches"] == 0
 
 
-def test_rerun_in_place_reuses_finished_searches(tmp_path, serial):
-    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+def test_rerun_in_place_reuses_finished_searches(tmp_path, serial, finished):
+    first = _copy(finished, tmp_path / "out")
+    tmp_path = tmp_path / "out"
     job1 = json.loads((tmp_path / "job.json").read_text())
     again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
     assert again == first  # read back from results.json as they were written
@@ -125,8 +141,9 @@ def test_rerun_in_place_reuses_finished_searches(tmp_path, serial):
     assert "previous_runs" not in json.loads((tmp_path / "job.json").read_text())
 
 
-def test_rerun_runs_again_what_changed_or_is_damaged(tmp_path, serial):
-    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+def test_rerun_runs_again_what_changed_or_is_damaged(tmp_path, serial, finished):
+    first = _copy(finished, tmp_path / "out")
+    tmp_path = tmp_path / "out"
     damaged, gone = sorted(first)[:2]
     (tmp_path / damaged / "results.json").write_text('{"cycles": [')
     (tmp_path / gone / "piles.zarr").rename(tmp_path / "moved.zarr")
@@ -140,8 +157,9 @@ def test_rerun_runs_again_what_changed_or_is_damaged(tmp_path, serial):
     assert json.loads((tmp_path / "job.json").read_text())["reused_searches"] == 0
 
 
-def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
-    run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial, finished):
+    _copy(finished, tmp_path / "out")
+    tmp_path = tmp_path / "out"
     chunks = sorted(p for p in (tmp_path / "cache.zarr" / "evals").glob("*/c/**/*")
                     if p.is_file())
     chunks[0].write_bytes(b"\x00garbage" * 8)
@@ -156,8 +174,8 @@ def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
     assert_same_plans(again, serial)
 
 
-def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
-    full = run_job(parse_job(JOB), tmp_path / "full", workers=0, model=MODEL, progress=False)
+def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, finished, monkeypatch):
+    full = finished[1]  # what the job computes in one uninterrupted run
     full_computed = sum(r.predictions.computed for r in full.values())
     calls = {"n": 0}
     original = backends.LocalBackend.evaluate
@@ -356,7 +374,7 @@ def test_an_address_where_no_ray_head_answers_fails_within_the_timeout(tmp_path)
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
     try:  # a process of its own: the connect thread it gives up on stays behind
         r = wlplan_process("run", "job.toml", "--out", "out", "--address", f"127.0.0.1:{port}",
-                           cwd=tmp_path, WLPLAN_CONNECT_TIMEOUT_S="3")
+                           cwd=tmp_path, WLPLAN_CONNECT_TIMEOUT_S="1")
     finally:
         server.close()
     assert r.returncode == 2 and "no Ray cluster answered" in r.stderr
