@@ -122,6 +122,8 @@ class CycleRecord(_Record):
 
 @dataclass(frozen=True)
 class Totals(_Record):
+    """The search's sums, as the world model predicted them and as the simulator ran them."""
+
     predicted: Sums
     executed: Sums
 
@@ -136,6 +138,8 @@ class Objective(_Record):
 
 @dataclass(frozen=True)
 class Counts(_Record):
+    """What a search asked for, and what it caused to be computed (the rest was cached)."""
+
     requested: int
     computed: int
 
@@ -145,6 +149,7 @@ class ScenarioRecord(_Record):
     """The pile, site and objective a search ran with (its SearchSettings, as written)."""
 
     pile: PileSource
+    # a record that leaves the site out ran at the reference one
     receiver: Pose = Pose.of(RECEIVER_POSE)
     region: Region = DIG_REGION
     horizon: int = option(min=1)
