@@ -1,4 +1,4 @@
-"""Serial search vs the distributed engine, side by side in one run (issue 6 benchmarks).
+"""Serial search vs the distributed engine, side by side in one run (docs/benchmarks.md).
 
     python benchmarks/bench_engine.py [--quick] [--model neural|oracle]
 
@@ -10,9 +10,10 @@ Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
 (Ray's raylet, GCS, object store and workers), sampled once a second. PSS splits
-shared pages between the processes that map them; the earlier per-process peak
-RSS counted the object store and torch's libraries once per process. ``--quick`` shrinks both to a
-smoke test (N = 2, two piles) so the test suite can run this script.
+shared pages between the processes that map them (a sum of per-process RSS would count
+the object store and torch's libraries once per process). ``--quick`` shrinks both to a
+smoke test (N = 2, two piles, (a) with 2 workers only, one Ray for all configurations) so
+the test suite can run this script.
 """
 
 from __future__ import annotations
@@ -42,16 +43,12 @@ def _serial(model, table, horizon: int, depth: int) -> tuple[float, int, list[tu
 
 
 def _plan_of(cycles) -> list[tuple]:
-    """[(x m, y m, θ rad, a_load ×4)] per cycle, from Cycle objects or result records."""
-    import math
-
+    """[(x m, y m, θ rad, a_load ×4)] per cycle, from planned cycles (engine.search.Cycle)
+    or recorded ones (engine.records.CycleRecord)."""
     out = []
     for c in cycles:
-        if isinstance(c, dict):
-            p = c["dig_pose"]
-            out.append((p["x_m"], p["y_m"], math.radians(p["theta_deg"]), *c["a_load"]))
-        else:
-            out.append((*map(float, c.pose), *map(float, c.a_load)))
+        pose = c.dig_pose.rad() if hasattr(c, "dig_pose") else tuple(map(float, c.pose))
+        out.append((*pose, *map(float, c.a_load)))
     return out
 
 
@@ -129,14 +126,16 @@ class _PeakMemory(threading.Thread):
         self.join()
 
 
-def _engine(job_dict, model, workers: int, out: Path) -> dict:
+def _engine(job_dict, model, workers: int, out: Path, *, own_ray: bool = True) -> dict:
+    """One configuration's run; ``own_ray``: it pays for starting its own Ray (as a user's
+    job does), else it runs on the Ray already up."""
     import json
 
     import ray
     from wlplan.engine.job import parse_job
     from wlplan.engine.runner import run_job
 
-    if ray.is_initialized():  # every configuration pays for starting its own Ray
+    if own_ray and ray.is_initialized():
         ray.shutdown()
     t0 = time.perf_counter()
     with _PeakMemory() as mem:
@@ -144,10 +143,10 @@ def _engine(job_dict, model, workers: int, out: Path) -> dict:
                        reuse=False)  # each configuration computes its own searches
     wall = time.perf_counter() - t0
     summary = json.loads((out / "job.json").read_text())
-    req = sum(r["predictions"]["requested"] for r in recs.values())
-    comp = sum(r["predictions"]["computed"] for r in recs.values())
+    req = sum(r.predictions.requested for r in recs.values())
+    comp = sum(r.predictions.computed for r in recs.values())
     busy = max(w["busy_s"] for w in summary["workers"])
-    plans = {label: _plan_of(r["cycles"]) for label, r in recs.items()}
+    plans = {label: _plan_of(r.cycles) for label, r in recs.items()}
     return {"wall": wall, "graph": summary["wall_clock_s"], "requested": req, "computed": comp,
             "searches": len(recs), "mem_mb": mem.peak, "mem_split": mem.at_peak,
             "hit_rate": 1 - comp / max(req, 1), "busy": busy, "plans": plans}
@@ -162,7 +161,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     import numpy as np
-    from wlplan.engine.runner import load_model
+    from wlplan.engine.loaders import load_model
     from wlplan.models.vturn_table import VTurnTable
     from wlplan.models.world_model import OracleWorldModel
 
@@ -178,7 +177,7 @@ def main(argv=None) -> int:
     if args.serial_from:
         t_serial, n_serial = args.serial_from[0], int(args.serial_from[1])
         serial_plan = None
-        print("    (serial figure reused from an earlier run, not re-timed)")
+        print("    (serial figure given with --serial-from, not re-timed)")
     else:
         t_serial, n_serial, serial_plan = _serial(model, table, horizon, depth)
     wrong = []  # correctness: the engine must make the serial search's decisions
@@ -190,8 +189,8 @@ def main(argv=None) -> int:
     job_a = {"model": args.model, "horizon": horizon,
              "sweep": [{"piles": [0], "strategies": ["tree"], "depths": [depth]}]}
     with tempfile.TemporaryDirectory() as tmp:
-        for workers in (1, 2):
-            r = _engine(job_a, model, workers, Path(tmp) / f"a{workers}")
+        for workers in (2,) if args.quick else (1, 2):
+            r = _engine(job_a, model, workers, Path(tmp) / f"a{workers}", own_ray=not args.quick)
             print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
                   f"{r['graph']:.2f} s, busiest worker {r['busy']:.2f} s)  requested "
                   f"{r['requested']}, computed {r['computed']} (hit rate "
@@ -209,7 +208,7 @@ def main(argv=None) -> int:
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
         plans_b = {}
         for workers in (1, 2):
-            r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}")
+            r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}", own_ray=not args.quick)
             plans_b[workers] = r["plans"]
             est = r["requested"] * per_pred
             print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
@@ -225,7 +224,7 @@ def main(argv=None) -> int:
             wrong.append("(b): 1 and 2 workers planned differently")
     if serial_plan is None:
         # no serial plan to hold (a) against; the two engine runs still must agree
-        if not _same_plan(plans_a[1], plans_a[2]):
+        if len(plans_a) > 1 and not _same_plan(plans_a[1], plans_a[2]):
             wrong.append("(a): 1 and 2 workers planned differently")
         what = ("check: (a) not checked against the serial search (--serial-from gives no serial "
                 "plan), 1 vs 2 workers agree in (a) and (b)")

@@ -88,7 +88,8 @@ def _first_decision_agrees(hf, model, table, args, first) -> bool:
     """The serial evaluator's first decision for this search equals cycle 1 of ``first``."""
     import numpy as np
     from wlplan.engine.evaluators import SerialEvaluator, run
-    from wlplan.engine.search import Settings, decide
+    from wlplan.engine.search import decide
+    from wlplan.models.candidates import Settings
 
     dec = run(decide(hf, strategy="tree", depth=args.depth, remaining=args.horizon,
                      settings=Settings()), SerialEvaluator(model, table))
@@ -98,12 +99,14 @@ def _first_decision_agrees(hf, model, table, args, first) -> bool:
 
 
 def _job_floor(path: Path) -> str:
-    s = json.loads(path.read_text())
-    busy = [w["busy_s"] for w in s.get("workers", [])]
-    graph = s["wall_clock_s"]
+    from wlplan.engine.records import JobSummary
+
+    s = JobSummary.from_json(json.loads(path.read_text()), path)
+    busy = [w.busy_s for w in s.workers]
+    graph = s.wall_clock_s
     if not busy:
         return f"{path}: no workers recorded (an in-process or fully reused run)"
-    comp = s.get("computed_this_run", {}).get("predictions", 0)
+    comp = s.computed_this_run.predictions if s.computed_this_run else 0
     per = sum(busy) / comp * 1e3 if comp else float("nan")
     return (f"{path}: job graph {graph:.1f} s, {len(busy)} worker(s) busy "
             f"{', '.join(f'{b:.1f}' for b in busy)} s ({sum(busy) / len(busy) / graph:.0%} of "
@@ -125,8 +128,9 @@ def main(argv=None) -> int:
 
     import torch
     from wlplan.engine.evaluators import BatchedEvaluator, run
-    from wlplan.engine.runner import load_model
-    from wlplan.engine.search import Settings, plan
+    from wlplan.engine.loaders import load_model
+    from wlplan.engine.search import plan
+    from wlplan.models.candidates import Settings
     from wlplan.models.pile import reference_pile
     from wlplan.models.vturn_table import VTurnTable
 

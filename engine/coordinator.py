@@ -4,7 +4,8 @@ Each search is the very generator the serial evaluator drives
 (``engine.search.plan`` / ``engine.execute.closed_loop``). Per round, the
 coordinator collects the pending request of every live search, deduplicates
 them against each other and the cache, cuts what is left into batches for the
-backend (in-process, or Ray actors), stores the answers in the cache and sends
+backend (``workers.backends``: in-process, or Ray actors), stores the answers in
+the cache and sends
 each search its own answer. With Ray workers and several searches the
 searches form two groups whose rounds alternate (see :class:`Coordinator`), so
 this process's own work overlaps the workers'. Progress lives in the cache, so
@@ -20,87 +21,13 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
-from wlplan.engine.cache import StateCache, eval_key, expand_key, state_hash, unpack
+from wlplan.engine.cache import StateCache, eval_key, expand_key, state_hash
 from wlplan.engine.evaluators import Counters
-from wlplan.engine.search import Evaluate, Expand, Settings
+from wlplan.engine.search import Evaluate, Expand
+from wlplan.models.candidates import Candidates
 from wlplan.models.heightfield import Heightfield
-from wlplan.workers import evaluation
 
 log = logging.getLogger(__name__)
-
-
-def _settings_kw(s: Settings) -> dict:
-    return dict(weights=s.weights, norm=s.norm, region=s.region, fixed_action=s.fixed_action)
-
-
-class LocalBackend:
-    """Batches computed in this process (no Ray): for tests and one-core runs.
-
-    ``evaluate`` / ``expand`` compute at once; ``gather`` hands back what they did.
-    """
-
-    pipelined = False  # nothing to overlap: the coordinator runs one round at a time
-
-    def __init__(self, model, vturn):
-        self.model, self.vturn = model, vturn
-
-    def __len__(self) -> int:
-        return 1
-
-    def evaluate(self, batches: list[tuple[list, Settings]]) -> list[list[np.ndarray]]:
-        return [evaluation.evaluate_states(self.model, self.vturn, states, **_settings_kw(s))
-                for states, s in batches]
-
-    def expand(self, batches: list[tuple[list, np.ndarray, np.ndarray]]) -> list[list]:
-        return [[h.z for h in evaluation.expand_states(self.model, states, p, a)]
-                for states, p, a in batches]
-
-    def gather(self, pending):
-        return pending
-
-    def end_round(self) -> None:
-        pass
-
-
-class RayBackend:
-    """Batches sent to a :class:`workers.pool.WorkerPool`; states travel by reference.
-
-    ``evaluate`` / ``expand`` only submit (they return the calls in flight);
-    ``gather`` waits for them, so the coordinator can prepare one group of searches
-    while the workers compute another's.
-    """
-
-    pipelined = True
-
-    def __init__(self, pool):
-        self.pool = pool
-
-    def __len__(self) -> int:
-        return len(self.pool)
-
-    def evaluate(self, batches):
-        return "evaluate", batches, [
-            self.pool.submit("evaluate", *self._put(states), _settings_kw(s))
-            for states, s in batches]
-
-    def expand(self, batches):
-        return "expand", batches, [self.pool.submit("expand", *self._put(states), p, a)
-                                   for states, p, a in batches]
-
-    def gather(self, pending):
-        kind, batches, futs = pending
-        got = self.pool.gather(futs)
-        if kind == "evaluate":
-            return got
-        # Workers send back only the changed box of each child (workers.evaluation.diff_patch).
-        return [[evaluation.apply_patch(h.z, patch) for h, patch in zip(b[0], g, strict=True)]
-                for b, g in zip(batches, got, strict=True)]
-
-    def _put(self, states) -> tuple[list, list]:
-        return self.pool.put([(state_hash(h), h) for h in states])
-
-    def end_round(self) -> None:
-        self.pool.end_round()
 
 
 @dataclass
@@ -140,8 +67,8 @@ class Coordinator:
         self.cache = cache if cache is not None else StateCache(None)
         self.batch_rows = batch_rows
         # A Zarr segment costs ~10 ms to create whatever its size, and rounds can be ~50 ms:
-        # writing every round cost a fifth of a one-search job. A killed run loses at most
-        # this many seconds of work.
+        # writing every round would cost a fifth of a one-search job. A killed run loses at
+        # most this many seconds of work.
         self.flush_every_s = flush_every_s
         self.rounds = 0
         self.failed: dict[str, str] = {}  # label -> why a search stopped (InputError)
@@ -304,7 +231,7 @@ class Coordinator:
         owners, pending = sent
         for chunk, rows in zip(owners, self.backend.gather(pending), strict=True):
             for (k, _, label), r in zip(chunk, rows, strict=True):
-                c = unpack(r)
+                c = Candidates.from_rows(r)
                 out[k] = c
                 self.cache.put_eval(k, c)
                 self._landed(k, c)
@@ -315,8 +242,8 @@ class Coordinator:
             return None
         items = list(todo.items())
         # A Φ expansion weighs as 4 candidate rows: a worker's Φ activations and the states
-        # it holds for a call grow with the batch (256 per call measured 1.25 GB per worker,
-        # 64 per call costs no throughput).
+        # it holds for a call grow with the batch (256 per call take 1.25 GB per worker;
+        # 64 per call cost no throughput).
         step = self._batches(len(items), 4.0)
         batches, owners = [], []
         for i in range(0, len(items), step):

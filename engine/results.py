@@ -1,91 +1,26 @@
-"""Result records (SPEC §5): JSON per (pile, strategy, depth), heightfields in Zarr."""
+"""Results folders, each output written whole or not at all (SPEC §5).
+
+A job's OUT holds ``job.json`` (``engine.summary``), ``job.toml`` (the job file, to rerun
+it), the state cache ``cache.zarr``, V-turn tables for other sites in ``vturn_cache``
+and one folder per search (its label); a search's folder holds ``results.json`` (an
+``engine.records.SearchRecord``), the per-cycle heightfields ``piles.zarr`` and, with
+plots, three PNGs.
+"""
 
 from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
-import secrets
 import shutil
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from wlplan.engine.execute import Executed
-from wlplan.engine.search import Plan
-from wlplan.models.scenario import DUMP_TIME
-from wlplan.models.simulator import SIM_VERSION
+from wlplan.models.atomic import atomic_path, write_text
 
-SUBTASKS = ("load", "vturn1", "vturn2", "dump")
 PLOT_FILES = ("pile_after_5.png", "cycles.png", "dig_sequence.png")  # per search, with plots
-
-
-def _split(load: np.ndarray, vturn: np.ndarray) -> dict:
-    """M/T/W of one cycle by subtask, SI units."""
-    return {
-        "load": {"M_kg": float(load[0]), "T_s": float(load[1]), "W_J": float(load[2])},
-        "vturn1": {"M_kg": 0.0, "T_s": float(vturn[0]), "W_J": float(vturn[1])},
-        "vturn2": {"M_kg": 0.0, "T_s": float(vturn[2]), "W_J": float(vturn[3])},
-        "dump": {"M_kg": 0.0, "T_s": DUMP_TIME, "W_J": 0.0},
-    }
-
-
-def _totals(cycles: list[dict], key: str) -> dict:
-    tot = {s: {"M_kg": 0.0, "T_s": 0.0, "W_J": 0.0} for s in SUBTASKS}
-    for c in cycles:
-        for s in SUBTASKS:
-            for q in ("M_kg", "T_s", "W_J"):
-                tot[s][q] += c[key][s][q]
-    tot["total"] = {q: sum(tot[s][q] for s in SUBTASKS) for q in ("M_kg", "T_s", "W_J")}
-    return tot
-
-
-def record(*, scenario, strategy: str, depth: int, closed_loop: bool, plan: Plan,
-           executed: list[Executed], counters: dict, wall_s: float) -> dict:
-    """The machine-readable result of one search (SPEC §5)."""
-    cycles = []
-    for n, (c, e) in enumerate(zip(plan.cycles, executed, strict=True)):
-        cycles.append({
-            "cycle": n + 1,
-            "dig_pose": {"x_m": float(c.pose[0]), "y_m": float(c.pose[1]),
-                         "theta_deg": math.degrees(float(c.pose[2]))},
-            "a_load": [float(v) for v in c.a_load],
-            "candidates": c.n_candidates,
-            "predictions_requested": c.predictions,
-            "q": c.q,
-            "predicted": _split(c.load, c.vturn),
-            "executed": _split(e.load, e.vturn),
-        })
-    w, norm = scenario.weights, scenario.norm
-
-    def cost(key):
-        s = 0.0
-        for c in cycles:
-            m = max(c[key]["load"]["M_kg"], norm.M_min)
-            t = sum(c[key][k]["T_s"] for k in SUBTASKS)
-            wk = sum(c[key][k]["W_J"] for k in SUBTASKS)
-            s += w[0] * norm.M0 / m + w[1] * t / norm.T0 + w[2] * wk / norm.W0
-        return s
-
-    return {
-        "scenario": scenario.as_dict(),
-        "simulator": SIM_VERSION,  # the executed M, T, W come from this simulator
-        "pile": scenario.pile.label(),
-        "seed": scenario.pile.seed if scenario.pile.path is None else None,
-        "strategy": strategy,
-        "depth": depth,
-        "closed_loop": closed_loop,
-        "cycles": cycles,
-        "totals": {"predicted": _totals(cycles, "predicted"),
-                   "executed": _totals(cycles, "executed")},
-        "objective": {"predicted": cost("predicted"), "executed": cost("executed")},
-        "predictions": {"requested": counters["requested"], "computed": counters["computed"]},
-        "expansions": {"requested": counters["expansions_requested"],
-                       "computed": counters["expansions_computed"]},
-        "wall_clock_s": wall_s,
-    }
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -99,27 +34,14 @@ def write_json(path: Path, data: dict) -> None:
         text = json.dumps(data, indent=1, allow_nan=False)
     except ValueError as exc:
         raise ValueError(f"{path} not written: {exc}") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # not mkstemp: its files are 0600, and os.replace would keep that mode; os.open
-    # applies the umask like every other output
-    tmp = path.with_name(f"{path.name}.{secrets.token_hex(8)}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    write_text(path, text)
 
 
 def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float) -> None:
     """Per-cycle heightfields [N+1, ny, nx] float32 into a Zarr store, written atomically."""
     import zarr
 
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=path.name, suffix=".tmp"))
-    try:
+    with atomic_path(path, folder=True) as tmp:
         root = zarr.open_group(str(tmp), mode="w")
         for name, states in arrays.items():
             z = np.stack([h.z for h in states]).astype(np.float32)
@@ -127,30 +49,47 @@ def write_heightfields(path: Path, arrays: dict[str, list], origin, cell: float)
                                   chunks=(1, *z.shape[1:]))
             a[...] = z
             a.attrs.update({"origin": list(origin), "cell_m": cell, "axis0": "cycle (0 = H_1)"})
-        _replace_dir(tmp, path)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _replace_dir(new: Path, path: Path) -> None:
-    """Move folder ``new`` to ``path``, replacing what is there; on failure ``path`` is kept.
+# What OUT holds besides the searches' folders: name -> whether it is a folder
+_JOB_OUTPUTS = {"job.json": False, "job.toml": False, "cache.zarr": True, "vturn_cache": True}
 
-    A folder cannot be renamed over a non-empty one, and rmtree-then-rename would
-    leave nothing at ``path`` if the rename failed: move the old one aside first.
-    """
-    old = path.with_name(f".{path.name}.old-{secrets.token_hex(4)}")
-    had = os.path.lexists(path)
-    if had:
-        os.replace(path, old)
-    try:
-        os.replace(new, path)
-    except BaseException:
-        if had:
-            os.replace(old, path)
-        raise
-    if had:
-        shutil.rmtree(old, ignore_errors=True)
+
+def check_job_outputs(out: Path, labels, *, own_cache: bool) -> None:
+    """Refuse, before any work, an output in OUT that nothing could replace: a file where
+    a folder goes or the reverse (found only after hours of compute otherwise).
+    ``labels``: the searches' folders; ``own_cache``: the run keeps its cache in OUT."""
+    from wlplan.models.errors import InputError
+
+    for name, folder in _JOB_OUTPUTS.items():
+        if name == "cache.zarr" and not own_cache:
+            continue  # --cache elsewhere: OUT/cache.zarr is not this run's
+        p = out / name
+        if os.path.lexists(p) and p.is_dir() != folder:
+            raise InputError(f"{p} exists and is {'not ' if folder else ''}a folder; move it "
+                             "aside")
+    for label in labels:
+        rel = Path(label)
+        for part in [*reversed(rel.parents)][1:] + [rel]:  # seed-0, seed-0/N15, ...
+            p = out / part
+            if os.path.lexists(p) and not p.is_dir():
+                raise InputError(f"{p} exists and is not a folder (the results of "
+                                 f"{label} go there); move it aside")
+        check_search_outputs(out / label)
+
+
+def save_search(folder: Path, rec, hf, result, executed, settings, *, plots: bool) -> None:
+    """Write one finished search into ``folder``: ``rec`` (its SearchRecord) last, after
+    its heightfields (if ``settings.save_piles``) and, with ``plots``, its PNGs."""
+    if plots:  # with plots, the heightfields are always kept
+        write_search_outputs(folder, rec, hf, result, executed, settings)
+        return
+    if settings.save_piles:
+        write_heightfields(folder / "piles.zarr",
+                           {"predicted": result.states,
+                            "executed": [hf] + [e.after for e in executed]},
+                           hf.origin, hf.cell)
+    write_json(folder / "results.json", rec.to_json())
 
 
 def check_search_outputs(out: Path) -> None:
@@ -167,8 +106,9 @@ def check_search_outputs(out: Path) -> None:
         raise InputError(f"{piles} exists and is not a folder (a Zarr store)")
 
 
-def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -> None:
-    """results.json, per-cycle heightfields (Zarr) and the three plots of one search.
+def write_search_outputs(out: Path, rec, hf, result, executed, settings) -> None:
+    """results.json (``rec``, a SearchRecord), per-cycle heightfields (Zarr) and the
+    three plots of one search.
 
     All of it is made in a staging folder inside ``out`` and moved into place at the
     end, results.json last (atomically); a failure on the way puts back what was
@@ -192,14 +132,14 @@ def write_search_outputs(out: Path, rec: dict, hf, result, executed, scenario) -
                            hf.origin, hf.cell)
         after = min(5, len(executed))
         pile_png, cycles_png, sequence_png = (new / name for name in PLOT_FILES)
-        plot_pile(states[after], pile_png, region=scenario.region,
-                  receiver=scenario.receiver,
-                  title=f"{rec['pile']} after {after} loadings ({rec['strategy']}, executed)")
+        plot_pile(states[after], pile_png, region=settings.region,
+                  receiver=settings.receiver,
+                  title=f"{rec.pile} after {after} loadings ({rec.strategy}, executed)")
         plot_subtasks(rec, cycles_png)
-        plot_dig_sequence(hf, rec, sequence_png, region=scenario.region,
-                          receiver=scenario.receiver)
+        plot_dig_sequence(hf, rec, sequence_png, region=settings.region,
+                          receiver=settings.receiver)
         _move_in(new, old, out, ("piles.zarr", *PLOT_FILES),
-                 lambda: write_json(out / "results.json", rec))
+                 lambda: write_json(out / "results.json", rec.to_json()))
     finally:
         shutil.rmtree(stage, ignore_errors=True)
 
@@ -208,11 +148,11 @@ STALE_S = 3600.0  # a staging or set-aside folder this old belongs to no running
 
 
 def _remove_stale(out: Path) -> None:
-    """Staging and set-aside folders a killed write left in ``out`` (hidden, never read
-    as results). Only old ones: another process may be writing into ``out`` now, and
-    its folders live for seconds."""
+    """Staging, temporary and set-aside folders a killed write left in ``out`` (hidden,
+    never read as results). Only old ones: another process may be writing into ``out``
+    now, and its folders live for seconds."""
     now = time.time()
-    for p in [*out.glob(".staging-*.tmp"), *out.glob(".*.old-*")]:
+    for p in [*out.glob(".*.tmp"), *out.glob(".*.old-*")]:
         try:
             if p.is_dir() and now - p.stat().st_mtime > STALE_S:
                 shutil.rmtree(p, ignore_errors=True)

@@ -1,6 +1,6 @@
 import numpy as np
-from wlplan.engine.cache import StateCache, eval_key, expand_key, pack, prune, state_hash, unpack
-from wlplan.engine.search import Candidates, Settings
+from wlplan.engine.cache import StateCache, eval_key, expand_key, prune, state_hash
+from wlplan.models.candidates import Candidates, Settings
 from wlplan.models.listup import listup
 from wlplan.models.pile import reference_pile
 from wlplan.models.simulator import A_LOAD_INITIAL, simulate
@@ -30,7 +30,7 @@ def test_keys_depend_on_everything_an_answer_depends_on():
 
 def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
     c = Candidates(np.ones((4, 3)), np.zeros((4, 4)), np.full((4, 3), 2.0), np.full((4, 4), 3.0))
-    assert np.array_equal(pack(unpack(pack(c))), pack(c))
+    assert np.array_equal(Candidates.from_rows(c.to_rows()).to_rows(), c.to_rows())
     cache = StateCache(tmp_path / "c.zarr")
     hf = reference_pile(1)
     for i in range(6):
@@ -40,7 +40,7 @@ def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
     cache.flush()
     fresh = StateCache(tmp_path / "c.zarr")
     assert np.array_equal(fresh.get_child(f"{3:064x}", hf).z, hf.z)
-    assert np.array_equal(pack(fresh.get_eval("e" * 64)), pack(c))
+    assert np.array_equal(fresh.get_eval("e" * 64).to_rows(), c.to_rows())
     assert fresh.stats.hits_disk == 2
     removed, used = prune(tmp_path / "c.zarr", 1)
     assert removed == 2 and used < 10_000  # both segments; the index and metadata remain
@@ -48,10 +48,10 @@ def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
 
 
 def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
-    """A state's key and its stored checksum come from one SHA-256 pass (engine.cache
-    ._hash_state): both must equal what separate passes give, so stores written
-    before stay readable and a state read from disk keeps its key."""
-    from wlplan.engine.cache import _digest
+    """A state's key and its stored checksum come from one SHA-256 pass
+    (engine.cache.keys.state_digests): both must equal what separate passes give, so
+    every store stays readable and a state read from disk keeps its key."""
+    from wlplan.engine.cache.keys import checksum
     from wlplan.models.heightfield import Heightfield
 
     hf = reference_pile(2)
@@ -60,7 +60,7 @@ def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
     cache.put_child("a" * 64, fresh)
     cache.flush()
     line = (tmp_path / "c.zarr" / "index.jsonl").read_text().splitlines()[0]
-    assert f'"h": "{_digest(hf.z)}"' in line
+    assert f'"h": "{checksum(hf.z)}"' in line
     again = StateCache(tmp_path / "c.zarr").get_child("a" * 64, hf)
     assert "_content_hash" in again.__dict__  # finished from the checksum's pass
     import hashlib
@@ -68,7 +68,7 @@ def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
     key = hashlib.sha256(hf.z.tobytes() + repr((hf.z.shape, hf.origin, hf.cell)).encode())
     check = hashlib.sha256(hf.z.tobytes() + repr((hf.z.dtype.str, hf.z.shape)).encode())
     assert again.__dict__["_content_hash"] == state_hash(fresh) == key.hexdigest()
-    assert _digest(hf.z) == check.hexdigest()
+    assert checksum(hf.z) == check.hexdigest()
 
 
 def _cands(v):
@@ -85,8 +85,8 @@ def test_two_caches_on_one_store_never_share_a_segment(tmp_path):
     a.flush()
     b.flush()
     fresh = StateCache(tmp_path / "c.zarr")
-    assert np.array_equal(pack(fresh.get_eval("a" * 64)), pack(_cands(1.0)))
-    assert np.array_equal(pack(fresh.get_eval("b" * 64)), pack(_cands(2.0)))
+    assert np.array_equal(fresh.get_eval("a" * 64).to_rows(), _cands(1.0).to_rows())
+    assert np.array_equal(fresh.get_eval("b" * 64).to_rows(), _cands(2.0).to_rows())
     assert fresh.stats.corrupt == 0
 
 
@@ -102,15 +102,17 @@ def test_an_append_after_a_torn_index_line_is_kept(tmp_path):
     b.put_eval("b" * 64, _cands(2.0))
     b.flush()
     fresh = StateCache(tmp_path / "c.zarr")
-    assert np.array_equal(pack(fresh.get_eval("a" * 64)), pack(_cands(1.0)))
-    assert np.array_equal(pack(fresh.get_eval("b" * 64)), pack(_cands(2.0)))
+    assert np.array_equal(fresh.get_eval("a" * 64).to_rows(), _cands(1.0).to_rows())
+    assert np.array_equal(fresh.get_eval("b" * 64).to_rows(), _cands(2.0).to_rows())
 
 
-def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
+def test_prune_removes_unindexed_segments_first(tmp_path):
     """A segment no index line points to (a killed run's) is garbage: prune takes it
-    before any entry, and `wlplan cache` names it."""
+    before any entry, and `wlplan cache` names it (run as users run it: the command's
+    smoke test)."""
     from wlplan.engine.cache import unindexed_segments
-    from wlplan.engine.cli import main
+
+    from tests.cli import wlplan_process
 
     a = StateCache(tmp_path / "c.zarr")
     a.put_eval("a" * 64, _cands(1.0))
@@ -119,12 +121,13 @@ def test_prune_removes_unindexed_segments_first(tmp_path, capsys):
     stray.mkdir()
     (stray / "c").write_bytes(b"\0" * 200_000)
     assert unindexed_segments(tmp_path / "c.zarr") == [stray]
-    assert main(["cache", str(tmp_path / "c.zarr")]) == 0
-    assert "1 unindexed segments left by interrupted runs" in capsys.readouterr().out
+    r = wlplan_process("cache", tmp_path / "c.zarr")
+    assert r.returncode == 0, r.stderr
+    assert "1 unindexed segments left by interrupted runs" in r.stdout
     removed, _ = prune(tmp_path / "c.zarr", 100_000)
     assert removed == 1 and not stray.exists()
     kept = StateCache(tmp_path / "c.zarr").get_eval("a" * 64)
-    assert np.array_equal(pack(kept), pack(_cands(1.0)))  # the indexed entry, intact
+    assert np.array_equal(kept.to_rows(), _cands(1.0).to_rows())  # the indexed entry, intact
 
 
 def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
@@ -132,10 +135,10 @@ def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
     first few are named, every one is counted (and recomputed by the caller)."""
     import logging
 
-    from wlplan.engine.cache import _CORRUPT_LOGGED
+    from wlplan.engine.cache.store import CORRUPT_LOGGED
 
     a = StateCache(tmp_path / "c.zarr")
-    for i in range(_CORRUPT_LOGGED + 4):
+    for i in range(CORRUPT_LOGGED + 4):
         a.put_eval(f"{i:064x}", _cands(float(i)))
     a.flush()
     for f in (tmp_path / "c.zarr" / "evals").glob("seg-*/c/**/*"):
@@ -143,7 +146,7 @@ def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
             f.write_bytes(b"garbage")
     fresh = StateCache(tmp_path / "c.zarr")
     with caplog.at_level(logging.WARNING, logger="wlplan.engine.cache"):
-        assert all(fresh.get_eval(f"{i:064x}") is None for i in range(_CORRUPT_LOGGED + 4))
-    assert fresh.stats.corrupt == _CORRUPT_LOGGED + 4
+        assert all(fresh.get_eval(f"{i:064x}") is None for i in range(CORRUPT_LOGGED + 4))
+    assert fresh.stats.corrupt == CORRUPT_LOGGED + 4
     lines = [r for r in caplog.records if "is corrupt" in r.getMessage()]
-    assert len(lines) == _CORRUPT_LOGGED and "counted in job.json" in lines[-1].getMessage()
+    assert len(lines) == CORRUPT_LOGGED and "counted in job.json" in lines[-1].getMessage()

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from wlplan.engine import coordinator as coord_mod
-from wlplan.engine.cache import StateCache
+from wlplan.engine.cache import StateCache, state_hash
 from wlplan.engine.evaluators import SerialEvaluator, run
 from wlplan.engine.job import parse_job
 from wlplan.engine.runner import run_job
@@ -17,6 +17,9 @@ from wlplan.engine.search import plan
 from wlplan.models.pile import reference_pile
 from wlplan.models.vturn_table import VTurnTable
 from wlplan.models.world_model import OracleWorldModel
+from wlplan.workers import backends
+
+from tests.cli import ENV, wlplan, wlplan_process
 
 # The simulator as world model, with two candidate actions: exact and cheap (~16 ms/prediction).
 MODEL = OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5], [0.4, 0.5, 0.5, 0.0]]))
@@ -35,10 +38,10 @@ def serial(table):
     out = {}
     for spec in parse_job(JOB).searches:
         ev = SerialEvaluator(MODEL, table)
-        hf = spec.scenario.pile.load()
+        hf = spec.pile.load()
         out[spec.label] = run(plan(hf, strategy=spec.strategy, depth=spec.depth,
-                                   horizon=spec.scenario.horizon,
-                                   settings=spec.scenario.settings()), ev)
+                                   horizon=spec.horizon,
+                                   settings=spec.evaluation()), ev)
     return out
 
 
@@ -57,28 +60,41 @@ def assert_same_plans(records, serial):
     assert set(records) == set(serial)
     for label, rec in records.items():
         ref = serial[label].cycles
-        assert len(rec["cycles"]) == len(ref)
-        for c, r in zip(rec["cycles"], ref, strict=True):
-            d = c["dig_pose"]
-            pose = [d["x_m"], d["y_m"], np.radians(d["theta_deg"])]
-            assert np.allclose(pose, r.pose, atol=1e-9, rtol=0)
-            assert c["a_load"] == r.a_load.tolist()
-            got = [c["predicted"]["load"][k] for k in ("M_kg", "T_s", "W_J")]
+        assert len(rec.cycles) == len(ref)
+        for c, r in zip(rec.cycles, ref, strict=True):
+            assert np.allclose(c.dig_pose.rad(), r.pose, atol=1e-9, rtol=0)
+            assert list(c.a_load) == r.a_load.tolist()
+            got = [c.predicted.load.M_kg, c.predicted.load.T_s, c.predicted.load.W_J]
             assert np.allclose(got, r.load, rtol=1e-6, atol=0)
-            assert c["q"] == pytest.approx(r.q, rel=1e-6)
+            assert c.q == pytest.approx(r.q, rel=1e-6)
 
 
-def test_in_process_engine_equals_serial(tmp_path, serial):
-    records = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """(folder, records) of JOB run once in this process: the finished job the rerun tests
+    start from (each on a copy of the folder)."""
+    out = tmp_path_factory.mktemp("finished") / "out"
+    return out, run_job(parse_job(JOB), out, workers=0, model=MODEL, progress=False)
+
+
+def _copy(finished, to: Path):
+    import shutil
+
+    shutil.copytree(finished[0], to)
+    return finished[1]
+
+
+def test_in_process_engine_equals_serial(finished, serial):
+    records = finished[1]
     assert_same_plans(records, serial)
     # Shared subtrees across searches and cycles are computed once.
-    req = sum(r["predictions"]["requested"] for r in records.values())
-    comp = sum(r["predictions"]["computed"] for r in records.values())
+    req = sum(r.predictions.requested for r in records.values())
+    comp = sum(r.predictions.computed for r in records.values())
     assert comp < req
 
 
 @pytest.mark.parametrize("workers", [1, 2])
-def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
+def test_ray_engine_equals_serial(tmp_path, serial, finished, ray_two_cpus, workers):
     records = run_job(parse_job(JOB), tmp_path, workers=workers, model=MODEL, progress=False)
     assert_same_plans(records, serial)
     summary = json.loads((tmp_path / "job.json").read_text())
@@ -88,29 +104,30 @@ def test_ray_engine_equals_serial(tmp_path, serial, ray_two_cpus, workers):
     # of a pile share its first evaluation, which the later group took from the earlier
     # one's round in flight: every entry was still computed once, as in one process.
     assert summary["shared_in_flight"] > 0
-    local = run_job(parse_job(JOB), tmp_path / "local", workers=0, model=MODEL, progress=False)
+    local = finished[1]  # the same job in one process
     for what in ("predictions", "expansions"):
-        assert (sum(r[what]["computed"] for r in records.values())
-                == sum(r[what]["computed"] for r in local.values()))
+        assert (sum(getattr(r, what).computed for r in records.values())
+                == sum(getattr(r, what).computed for r in local.values()))
 
 
-def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, serial):
-    first = run_job(parse_job(JOB), tmp_path / "a", workers=0, model=MODEL, progress=False)
+def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, finished):
+    first = _copy(finished, tmp_path / "a")
     # a new results folder on the first run's cache: every search is replayed from it
     again = run_job(parse_job(JOB), tmp_path / "b", workers=0, model=MODEL, progress=False,
                     cache_path=tmp_path / "a" / "cache.zarr")
-    assert all(r["predictions"]["computed"] == 0 for r in again.values())
-    assert all(r["expansions"]["computed"] == 0 for r in again.values())
+    assert all(r.predictions.computed == 0 for r in again.values())
+    assert all(r.expansions.computed == 0 for r in again.values())
     for label in first:
-        assert first[label]["cycles"] == again[label]["cycles"]
+        assert first[label].cycles == again[label].cycles
     assert json.loads((tmp_path / "b" / "job.json").read_text())["reused_searches"] == 0
 
 
-def test_rerun_in_place_reuses_finished_searches(tmp_path, serial):
-    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+def test_rerun_in_place_reuses_finished_searches(tmp_path, serial, finished):
+    first = _copy(finished, tmp_path / "out")
+    tmp_path = tmp_path / "out"
     job1 = json.loads((tmp_path / "job.json").read_text())
     again = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
-    assert again == json.loads(json.dumps(first))  # read back from results.json, not replayed
+    assert again == first  # read back from results.json as they were written
     job2 = json.loads((tmp_path / "job.json").read_text())
     assert job2["reused_searches"] == len(first) and job2["rounds"] == 0
     assert job2["computed_this_run"] == {"predictions": 0, "expansions": 0}
@@ -120,12 +137,13 @@ def test_rerun_in_place_reuses_finished_searches(tmp_path, serial):
     fresh = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False,
                     reuse=False)
     assert_same_plans(fresh, serial)
-    assert all(r["predictions"]["computed"] == 0 for r in fresh.values())
+    assert all(r.predictions.computed == 0 for r in fresh.values())
     assert "previous_runs" not in json.loads((tmp_path / "job.json").read_text())
 
 
-def test_rerun_runs_again_what_changed_or_is_damaged(tmp_path, serial):
-    first = run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+def test_rerun_runs_again_what_changed_or_is_damaged(tmp_path, serial, finished):
+    first = _copy(finished, tmp_path / "out")
+    tmp_path = tmp_path / "out"
     damaged, gone = sorted(first)[:2]
     (tmp_path / damaged / "results.json").write_text('{"cycles": [')
     (tmp_path / gone / "piles.zarr").rename(tmp_path / "moved.zarr")
@@ -139,8 +157,9 @@ def test_rerun_runs_again_what_changed_or_is_damaged(tmp_path, serial):
     assert json.loads((tmp_path / "job.json").read_text())["reused_searches"] == 0
 
 
-def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
-    run_job(parse_job(JOB), tmp_path, workers=0, model=MODEL, progress=False)
+def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial, finished):
+    _copy(finished, tmp_path / "out")
+    tmp_path = tmp_path / "out"
     chunks = sorted(p for p in (tmp_path / "cache.zarr" / "evals").glob("*/c/**/*")
                     if p.is_file())
     chunks[0].write_bytes(b"\x00garbage" * 8)
@@ -151,15 +170,15 @@ def test_corrupt_cache_entry_is_detected_and_recomputed(tmp_path, serial):
                     reuse=False)  # replay through the damaged cache
     stats = json.loads((tmp_path / "job.json").read_text())["cache"]
     assert stats["corrupt"] >= 2
-    assert sum(r["predictions"]["computed"] for r in again.values()) > 0
+    assert sum(r.predictions.computed for r in again.values()) > 0
     assert_same_plans(again, serial)
 
 
-def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
-    full = run_job(parse_job(JOB), tmp_path / "full", workers=0, model=MODEL, progress=False)
-    full_computed = sum(r["predictions"]["computed"] for r in full.values())
+def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, finished, monkeypatch):
+    full = finished[1]  # what the job computes in one uninterrupted run
+    full_computed = sum(r.predictions.computed for r in full.values())
     calls = {"n": 0}
-    original = coord_mod.LocalBackend.evaluate
+    original = backends.LocalBackend.evaluate
 
     def dying(self, batches):
         calls["n"] += 1
@@ -167,7 +186,7 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
             raise KeyboardInterrupt  # the run is killed here
         return original(self, batches)
 
-    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", dying)
+    monkeypatch.setattr(backends.LocalBackend, "evaluate", dying)
     with pytest.raises(KeyboardInterrupt):
         run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
     # the stopped run's time is recorded, for the resumed run to chain
@@ -176,9 +195,9 @@ def test_interrupted_job_resumes_from_the_cache(tmp_path, serial, monkeypatch):
     assert stopped["total_wall_clock_s"] >= stopped["wall_clock_s"] > 0
     assert stopped["searches"] == [s.label for s in parse_job(JOB).searches]
     assert stopped["cache"]["writes"] > 0  # the first round's answers, kept for the rerun
-    monkeypatch.setattr(coord_mod.LocalBackend, "evaluate", original)
+    monkeypatch.setattr(backends.LocalBackend, "evaluate", original)
     resumed = run_job(parse_job(JOB), tmp_path / "run", workers=0, model=MODEL, progress=False)
-    computed = sum(r["predictions"]["computed"] for r in resumed.values())
+    computed = sum(r.predictions.computed for r in resumed.values())
     assert 0 < computed < full_computed
     assert_same_plans(resumed, serial)
     summary = json.loads((tmp_path / "run" / "job.json").read_text())
@@ -192,7 +211,7 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
 
     pool = WorkerPool(MODEL, table, workers=2)
     pid_before = pool.info()[0]["pid"]
-    backend = coord_mod.RayBackend(pool)
+    backend = backends.RayBackend(pool, state_hash)
     rounds = {"n": 0}
     original = backend.evaluate
 
@@ -206,8 +225,8 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
     c = coord_mod.Coordinator(backend, model_id=MODEL.identity, vturn_id=table.param_hash,
                               cache=StateCache(None))
     specs = parse_job(JOB).searches
-    done = c.run({s.label: plan(s.scenario.pile.load(), strategy=s.strategy, depth=s.depth,
-                                horizon=s.scenario.horizon, settings=s.scenario.settings())
+    done = c.run({s.label: plan(s.pile.load(), strategy=s.strategy, depth=s.depth,
+                                horizon=s.horizon, settings=s.evaluation())
                   for s in specs})
     pid_after = pool.info()[0]["pid"]
     pool.shutdown()
@@ -231,13 +250,6 @@ def test_memory_cache_is_bounded_and_gives_back_exact_states():
     assert kept == list(range(30 - len(kept), 30))  # least recently used went first
     for i in kept:
         assert np.array_equal(cache.get_child(f"{i:064x}", hf).z, states[i].z)
-
-
-def wlplan(*args, cwd, **extra_env):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0",
-               **extra_env)
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=300)
 
 
 @pytest.mark.parametrize(
@@ -291,14 +303,25 @@ def test_ray_address_from_the_environment_is_checked_like_address(tmp_path):
     assert not Path(tmp_path / "out").exists()
 
 
-def test_a_leftover_ray_address_outside_a_ray_job_runs_embedded(tmp_path):
+def test_a_leftover_ray_address_outside_a_ray_job_runs_embedded(tmp_path, monkeypatch,
+                                                              ray_two_cpus):
     """RAY_ADDRESS exported in a shell (the dashboard URL, for `ray job submit`) does not
     turn a plain local run into a join: it says so and runs on its own Ray."""
+    from wlplan.engine import runner
+
+    addresses, real = [], runner.run_job
+
+    def spy(*args, **kw):
+        addresses.append(kw["address"])
+        return real(*args, **kw)
+
+    monkeypatch.setattr(runner, "run_job", spy)
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
     r = wlplan("run", "job.toml", "--out", "out", "--workers", "1", "--quiet", cwd=tmp_path,
                RAY_ADDRESS="http://127.0.0.1:9")
     assert r.returncode == 0, r.stderr
     assert "not a Ray job: starting an embedded Ray" in r.stderr
+    assert addresses == [None]  # no join: the embedded Ray
     assert len(json.loads((tmp_path / "out" / "job.json").read_text())["workers"]) == 1
 
 
@@ -349,9 +372,9 @@ def test_an_address_where_no_ray_head_answers_fails_within_the_timeout(tmp_path)
     threading.Thread(target=lambda: [accepted.append(server.accept()) for _ in range(8)],
                      daemon=True).start()
     (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n')
-    try:
-        r = wlplan("run", "job.toml", "--out", "out", "--address", f"127.0.0.1:{port}",
-                   cwd=tmp_path, WLPLAN_CONNECT_TIMEOUT_S="3")
+    try:  # a process of its own: the connect thread it gives up on stays behind
+        r = wlplan_process("run", "job.toml", "--out", "out", "--address", f"127.0.0.1:{port}",
+                           cwd=tmp_path, WLPLAN_CONNECT_TIMEOUT_S="1")
     finally:
         server.close()
     assert r.returncode == 2 and "no Ray cluster answered" in r.stderr
@@ -437,9 +460,9 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
     import time
 
     (tmp_path / "job.toml").write_text(
-        'model = "neural"\nhorizon = 8\n[[sweep]]\npiles = [0, 1]\n'
+        'model = "neural"\nhorizon = 5\n[[sweep]]\npiles = [0, 1]\n'
         'strategies = ["greedy", "tree"]\ndepths = [4]\n')
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    env = dict(os.environ, **ENV)
     # Not --quiet: the progress bar on stderr says when cycles are being computed.
     proc = subprocess.Popen([sys.executable, "-m", "wlplan.engine.cli", "run", "job.toml", "--out",
                              "out", "--workers", "1"], cwd=tmp_path, env=env,
@@ -450,9 +473,9 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
     reader.start()
     seen: dict[int, str] = {}  # every process below the CLI while it ran
     try:
-        # One cycle done (the bar at k/32, k >= 1): Ray and the worker are up, the job is
-        # mid-way (it takes ~5 s here, the first cycle ~0.3 s) and the cache holds answers.
-        done_one = re.compile(rb"\| *[1-9][0-9]*/32 \[")
+        # One cycle done (the bar at k/20, k >= 1): Ray and the worker are up, the job is
+        # mid-way (it takes ~3 s here, the first cycle ~0.3 s) and the cache holds answers.
+        done_one = re.compile(rb"\| *[1-9][0-9]*/20 \[")
         deadline = time.monotonic() + 180
         while not done_one.search(b"".join(err_chunks)):
             assert proc.poll() is None, b"".join(err_chunks).decode(errors="replace")
@@ -486,5 +509,8 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
             except ProcessLookupError:
                 pass
         proc.stderr.close()
-    r = wlplan("run", "job.toml", "--out", "out", "--quiet", "--workers", "1", cwd=tmp_path)
+    # resumed from what the stopped run cached (in this process: no Ray needed for that)
+    r = wlplan("run", "job.toml", "--out", "out", "--quiet", "--workers", "0", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+    assert json.loads((tmp_path / "out" / "job.json").read_text())["previous_runs"][-1][
+        "interrupted"] is True

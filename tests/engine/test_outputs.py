@@ -2,8 +2,6 @@
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -15,11 +13,7 @@ from wlplan.engine.results import PLOT_FILES, write_heightfields, write_json, wr
 from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield
 
-
-def wlplan(*args, cwd=None):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
-                          text=True, env=env, cwd=cwd, timeout=300)
+from tests.cli import wlplan
 
 
 def _umask() -> int:
@@ -53,11 +47,16 @@ def fake_plots(monkeypatch):
     return state
 
 
+def _record(data: dict):
+    """A stand-in for a SearchRecord: what write_search_outputs reads of one."""
+    return SimpleNamespace(pile=data["pile"], strategy=data["strategy"], to_json=lambda: data)
+
+
 def _search(level: float):
     """A stand-in for one finished search, heights ``level`` m."""
     hf = Heightfield(np.full((4, 5), level), (0.0, 0.0), 0.1)
     executed = [SimpleNamespace(after=hf)]
-    rec = {"pile": f"p{level}", "strategy": "greedy", "q": level}
+    rec = _record({"pile": f"p{level}", "strategy": "greedy", "q": level})
     return rec, hf, SimpleNamespace(states=[hf, hf]), executed, SimpleNamespace(
         region=None, receiver=None)
 
@@ -99,7 +98,7 @@ def test_a_failed_search_write_leaves_the_previous_outputs(tmp_path, fake_plots,
     fake_plots["tag"] = b"new"
     rec, *rest = _search(2.0)
     if fail == "results.json":
-        rec["q"] = float("inf")  # refused by write_json after everything else moved in
+        rec.to_json()["q"] = float("inf")  # refused by write_json after everything else moved in
     else:
         fake_plots["fail"] = fail
     with pytest.raises((OSError, ValueError)):
@@ -171,7 +170,7 @@ def _chunks(path):
 
 
 def test_a_store_with_a_damaged_chunk_is_refused(tmp_path):
-    from wlplan.engine.scenario import PileSource
+    from wlplan.engine.piles import PileSource
 
     path = _store(tmp_path)
     assert PileSource(seed=None, path=str(path)).load().z.shape == (180, 320)
@@ -200,7 +199,7 @@ def test_a_damaged_store_is_one_line_in_every_command(tmp_path):
 
 
 def test_a_missing_array_is_named_with_the_arrays_there(tmp_path):
-    from wlplan.engine.scenario import PileSource
+    from wlplan.engine.piles import PileSource
 
     g = zarr.open_group(str(tmp_path / "g.zarr"), mode="w")
     g.create_array("h", shape=(180, 320), dtype="float32")[...] = 0.0
@@ -214,11 +213,11 @@ def test_a_missing_array_is_named_with_the_arrays_there(tmp_path):
 
 
 def test_huge_weights_are_refused_in_the_scenario():
-    from wlplan.engine.scenario import MAX_WEIGHT, Scenario
+    from wlplan.engine.settings import MAX_WEIGHT, SearchSettings
 
     with pytest.raises(InputError, match=r"weights must be 3 numbers in \[0, 1e\+06\]"):
-        Scenario(weights=(1e308, 1e308, 1e308))
-    assert Scenario(weights=(MAX_WEIGHT, 0.0, 1.0)).weights == (MAX_WEIGHT, 0.0, 1.0)
+        SearchSettings(weights=(1e308, 1e308, 1e308))
+    assert SearchSettings(weights=(MAX_WEIGHT, 0.0, 1.0)).weights == (MAX_WEIGHT, 0.0, 1.0)
 
 
 @pytest.mark.parametrize(

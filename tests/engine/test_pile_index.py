@@ -1,19 +1,20 @@
 """Planning from a pile inside a plan's own piles.zarr ([N+1, ny, nx]): --array and --index."""
 
 import json
-import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 from wlplan.engine.job import parse_job
+from wlplan.engine.piles import PileSource
+from wlplan.engine.records import ScenarioRecord
 from wlplan.engine.results import write_heightfields
-from wlplan.engine.scenario import PileSource, Scenario
+from wlplan.engine.settings import SearchSettings
 from wlplan.models.errors import InputError
 from wlplan.models.listup import listup
 from wlplan.models.pile import reference_pile
 from wlplan.models.simulator import simulate
+
+from tests.cli import wlplan
 
 
 @pytest.fixture(scope="module")
@@ -68,32 +69,26 @@ def test_index_on_a_single_pile_is_refused(tmp_path):
 
 
 def test_seed_piles_keep_their_search_keys():
-    """A pile without an index is recorded as before the index existed, so finished
+    """A pile without an index is recorded without one, so finished
     searches' keys (and their reuse) do not change."""
-    assert "index" not in Scenario().as_dict()["pile"]
+    assert "index" not in ScenarioRecord.of(SearchSettings()).to_json()["pile"]
 
 
 def test_job_file_pile_index(piles):
     path, _ = piles
     job = parse_job({"horizon": 2, "sweep": [{"piles": [
         {"path": str(path), "array": "executed", "index": 1}], "strategies": ["greedy"]}]})
-    assert job.searches[0].scenario.pile.index == 1
-    assert job.searches[0].scenario.as_dict()["pile"]["index"] == 1
+    assert job.searches[0].pile.index == 1
+    assert ScenarioRecord.of(job.searches[0]).to_json()["pile"]["index"] == 1
     for bad in ("1", 1.5, True):
         with pytest.raises(InputError, match="index must be a whole number"):
             parse_job({"horizon": 2, "sweep": [{"piles": [
                 {"path": str(path), "array": "executed", "index": bad}]}]})
 
 
-def _wlplan(*args):
-    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
-    return subprocess.run([sys.executable, "-m", "wlplan.engine.cli", *args], capture_output=True,
-                          text=True, env=env, timeout=300)
-
-
 def test_cli_simulates_from_a_pile_of_a_plan(piles):
     path, z = piles
-    r = _wlplan("simulate", "--pile", str(path), "--array", "predicted", "--index", "1",
+    r = wlplan("simulate", "--pile", str(path), "--array", "predicted", "--index", "1",
                 "--candidate", "0", "--json")
     assert r.returncode == 0, r.stderr
     from wlplan.models.heightfield import Heightfield
@@ -101,7 +96,7 @@ def test_cli_simulates_from_a_pile_of_a_plan(piles):
     hf = Heightfield(z[1], reference_pile(0).origin, reference_pile(0).cell)
     want = simulate(hf, listup(hf)[0], (1.0, 0.0, 0.5, 0.5))
     assert json.loads(r.stdout)["mass_kg"] == pytest.approx(want.mass)
-    r = _wlplan("simulate", "--seed", "0", "--index", "1")
+    r = wlplan("simulate", "--seed", "0", "--index", "1")
     assert r.returncode == 2 and "--index picks a pile inside a Zarr --pile store" in r.stderr
-    r = _wlplan("pile", "--pile", str(path), "--array", "executed", "--out", "x.png")
+    r = wlplan("pile", "--pile", str(path), "--array", "executed", "--out", "x.png")
     assert r.returncode == 2 and "pick one with --index K" in r.stderr

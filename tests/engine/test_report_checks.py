@@ -4,6 +4,7 @@ import json
 import math
 import re
 import shutil
+from dataclasses import replace
 
 import matplotlib.figure
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from wlplan.engine import report as report_mod
 from wlplan.engine.cli import main
 from wlplan.engine.job import parse_job
+from wlplan.engine.records import Pose, SearchRecord
 from wlplan.engine.report import write_report
 from wlplan.engine.runner import run_job
 from wlplan.engine.tables import table2_rows
@@ -58,16 +60,18 @@ def _set(rec, keys, value):
         rec[last] = value
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_per_pile_table2_has_predicted_and_executed_rows(study, tmp_path):
     text = write_report(study, tmp_path / "r").read_text()
-    rec = json.loads((study / GREEDY).read_text())
+    rec = SearchRecord.read(study / GREEDY)
     for row in table2_rows(rec):
-        want = report_mod._row(f"{rec['pile']} | {row[0]} | {row[1]}", row[2:]) + " |"
+        want = report_mod._row(f"{rec.pile} | {row[0]} | {row[1]}", row[2:]) + " |"
         assert want in text
     assert "Mean over 2 piles, N = 2" in text
     assert re.search(r"\| greedy d=1 \| executed \|( [0-9.]+ \|){8} 2 \|", text)
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_mean_table2_says_when_rows_cover_different_piles(copy, tmp_path):
     shutil.rmtree(copy / "seed-1/N2/greedy-d1")
     text = write_report(copy, tmp_path / "r").read_text()
@@ -76,6 +80,7 @@ def test_mean_table2_says_when_rows_cover_different_piles(copy, tmp_path):
     assert re.search(r"\| nominal d=1 \| executed \|( [0-9.]+ \|){8} 2 \|", text)
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_a_search_found_twice_counts_once(study, copy, tmp_path, caplog):
     shutil.copytree(copy / "seed-0", copy / "backup" / "seed-0")
     for p in (copy / GREEDY, copy / "backup" / GREEDY):  # older records: the fallback key
@@ -154,11 +159,13 @@ def test_a_malformed_job_summary_is_an_input_error(copy, tmp_path, keys, value, 
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_unknown_memory_is_fine(copy, tmp_path):
     _edit(copy / "job.json", lambda j: _set(j, ("machine", "memory_gib"), None))
     assert "Machine: " in write_report(copy, tmp_path / "r").read_text()
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_an_error_building_the_report_names_the_folder(copy, tmp_path, monkeypatch):
     def broken(recs):
         raise KeyError("vturn3")
@@ -181,6 +188,7 @@ def _calls(monkeypatch, name):
     return calls
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_figures_use_the_records_receiver_and_region(copy, tmp_path, monkeypatch):
     def move(r):
         r["scenario"]["receiver"] = {"x_m": -10.0, "y_m": -2.0, "theta_deg": 45.0}
@@ -215,6 +223,7 @@ def test_fig3_shows_predicted_and_executed_after_the_last_loading(study, tmp_pat
     np.testing.assert_array_equal(right.z, store["executed"][2])
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_missing_inputs_are_named_not_skipped(copy, tmp_path):
     (copy / "job.json").unlink()
     shutil.rmtree(copy / "seed-0/N2/nominal-d1/piles.zarr")
@@ -231,6 +240,7 @@ def test_missing_inputs_are_named_not_skipped(copy, tmp_path):
     assert not list((tmp_path / "r/figures").glob("dig_sequence_*.png"))
 
 
+@pytest.mark.usefixtures("unrendered_figures")
 def test_table2_without_baselines_says_so(copy, tmp_path):
     for p in copy.rglob("results.json"):
         _edit(p, lambda r: r["scenario"].update(weights=[2.0, 1.0, 4.0]))
@@ -268,7 +278,7 @@ def test_figure_readability(study, tmp_path, monkeypatch):
     from wlplan.models.heightfield import Heightfield
 
     figs = _figures(monkeypatch)
-    rec = json.loads((study / GREEDY).read_text())
+    rec = SearchRecord.read(study / GREEDY)
     plot_subtasks(rec, tmp_path / "cycles.png")
     fig = figs.pop()
     assert len(fig.legends) == 1 and all(ax.get_legend() is None for ax in fig.axes)
@@ -279,8 +289,8 @@ def test_figure_readability(study, tmp_path, monkeypatch):
     poses = np.array([[0.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.1, 1.1, 0.0], [1.0, 0.9, 0.0],
                       [4.0, 2.0, 1.0]])
     assert [c for _, _, c in _label_spots(poses, 0.5)] == [[1], [2, 3, 4], [5]]
-    rec["cycles"] = [{**rec["cycles"][0], "dig_pose": {"x_m": x, "y_m": y, "theta_deg": 0.0}}
-                     for x, y, _ in poses]
+    rec = replace(rec, cycles=tuple(replace(rec.cycles[0], dig_pose=Pose(x, y, 0.0))
+                                    for x, y, _ in poses))
     hf = Heightfield(np.zeros((20, 40)), (-16.0, -6.0), 0.8)
     plot_dig_sequence(hf, rec, tmp_path / "seq.png", region=DIG_REGION, receiver=RECEIVER_POSE)
     ax = figs.pop().axes[0]
