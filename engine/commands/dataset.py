@@ -50,7 +50,8 @@ def run(args) -> int:
               "evaluation (0-99); --first-pile 100 (the default) keeps them out",
               file=sys.stderr)
     n = generate(args.out, spec, workers=args.workers, progress=not args.quiet)
-    print(f"{args.out}: {spec.samples} loadings at {spec.poses} poses × {spec.actions} "
+    print(f"{args.out}: {spec.samples} loadings at {spec.poses} pose{'s' * (spec.poses != 1)} × "
+          f"{spec.actions} "
           f"actions on {spec.episodes} piles (seeds {spec.first_pile}.."
           f"{spec.first_pile + spec.episodes - 1}); {n} piles computed now")
     return 0

@@ -235,7 +235,7 @@ class TestThePoolFollowsTheCluster:
         assert len(on_new) == 1 and on_new[0]["calls"] > 0, workers
         assert set(grown) == set(local)
         for label, rec in local.items():
-            assert_close(grown[label], rec, label)
+            assert_close(grown[label].to_json(), rec.to_json(), label)
 
 
 def test_wait_for_cpus_prints_progress_and_returns_when_they_are_there():

@@ -16,7 +16,7 @@ def test_dataset_train_eval_model_round_trip(tmp_path):
     r = wlplan_process("dataset", "--samples", "48", "--per-pile", "12", "--seed", "3",
                        "--quiet", "--out", str(data))
     assert r.returncode == 0, r.stderr
-    assert "48 loadings on 4 piles" in r.stdout
+    assert "48 loadings at 3 poses × 5 actions on 4 piles" in r.stdout
     r = wlplan("dataset", "--samples", "48", "--per-pile", "12", "--seed", "3", "--quiet",
                "--out", str(data))  # in this process: the resume only
     assert r.returncode == 0 and "0 piles computed now" in r.stdout  # resumed: nothing to do
@@ -33,8 +33,10 @@ def test_dataset_train_eval_model_round_trip(tmp_path):
     out = json.loads(r.stdout)
     assert out["accuracy"]["n"] == 6 and len(out["rollout"]["steps"]) == 2
     act = out["optimal_action"]
-    assert act["n"] == 6 and (act["beats_initial"] * 6) == pytest.approx(
-        round(act["beats_initial"] * 6))  # a share of the six poses
+    # six samples at five actions a pose, ten samples a pile: two poses
+    assert act["n"] == 2 and (act["beats_initial"] * 2) == pytest.approx(
+        round(act["beats_initial"] * 2))  # a share of the two poses
+    assert 0.0 <= act["ceiling_beats_initial"] <= 1.0
     assert act["not_worse"] >= act["beats_initial"]  # beating implies not worse
 
 
@@ -47,7 +49,8 @@ def test_eval_model_prints_a_table():
     out = json.loads(j.stdout)
     e = out["accuracy"]["psi_rel_error"]
     assert f"M {e['M']:.2%}   T {e['T']:.2%}   W {e['W']:.2%}" in r.stdout
-    assert f"on {out['optimal_action']['beats_initial']:.0%} of 4 poses" in r.stdout
+    act = out["optimal_action"]
+    assert f"on {act['beats_initial']:.0%} of {act['n']} poses" in r.stdout
 
 
 @pytest.mark.parametrize(
@@ -84,7 +87,7 @@ def test_dataset_on_evaluation_piles_warns(tmp_path):
     r = wlplan("dataset", "--samples", "2", "--per-pile", "1", "--first-pile", "8",
                "--out", "d.zarr", "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert "warning: pile seeds 8..9 are evaluation piles" in r.stderr
+    assert "warning: pile seeds 8..9 are kept for evaluation" in r.stderr
 
 
 def test_eval_model_shows_progress_unless_quiet():

@@ -147,10 +147,17 @@ def test_dataset_resumes_after_an_interruption(tiny_data, tmp_path):
 def test_dataset_holds_chained_loadings(tiny_data):
     d = load(tiny_data)
     assert len(d["a_load"]) == 120 and len(np.unique(d["pile"])) == 6
-    assert d["step"].max() == 19 and (d["pile"] >= 100).all()
-    assert ((d["a_load"] >= 0) & (d["a_load"] <= 1)).all()
+    assert (d["pile"] >= 100).all() and ((d["a_load"] >= 0) & (d["a_load"] <= 1)).all()
+    # four poses per pile (20 samples at 5 actions), the first a fresh face, the others
+    # up to 29 loadings deep into the pile's chain; each pose loaded with 5 actions
+    keys = d["pile"] * 1000 + d["step"]
+    assert len(np.unique(keys)) == 24 and (np.unique(keys, return_counts=True)[1] == 5).all()
+    assert (d["step"][::20] == 0).all() and 0 < d["step"].max() <= 29
+    first = d["a_load"][::5]  # every pose starts from the initial guess
+    assert np.allclose(first, [1.0, 0.0, 0.5, 0.5])
     removed = (d["h_phi"] - d["h_phi_after"]).sum((1, 2)) * 0.01
     # the window holds the dig: at a fresh face it loses what the bucket holds (the spill
     # stays in it); a deep cut into a dug face can reach past its far edge
     err = np.abs(removed * 1727.0 - d["mtw"][:, 0]) / np.maximum(d["mtw"][:, 0], 100.0)
-    assert (err[d["step"] == 0] < 0.02).all() and np.median(err) < 0.15
+    fresh = err[d["step"] == 0]
+    assert np.median(fresh) < 0.01 and fresh.max() < 0.05 and np.median(err) < 0.15

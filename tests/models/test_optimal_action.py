@@ -87,7 +87,7 @@ def test_written_out_gradient_is_autograd_bit_for_bit(weights):
     rng = np.random.default_rng(7)
     # M_min raised so that some rows sit on the clamp (zero mass gradient) and some not.
     norm = dataclasses.replace(NORM, M_min=3000.0)
-    clamped = 0
+    clamped = rows = 0
     for b in (1, 5, 64, 200):
         h = rng.uniform(0.0, 3.0, (b, 36, 36)).astype(np.float32) * rng.uniform(0.0, 1.5, (b, 1, 1))
         with torch.no_grad():
@@ -99,7 +99,8 @@ def test_written_out_gradient_is_autograd_bit_for_bit(weights):
             for w, g in zip(want, got, strict=True):
                 assert w.dtype == g.dtype and np.array_equal(w, g)
             clamped += int((got[1][:, 0] < nm.M_min).sum())
-    assert 0 < clamped < 270
+            rows += b
+    assert 0 < clamped < rows  # rows on the clamp and rows off it were both compared
     res_auto = optimal_action(psi.head, code, weights=weights)
     res_fast = optimal_action(psi.head, code, weights=weights, cost_grad=psi_cost_grad(psi))
     assert np.array_equal(res_auto.a_load, res_fast.a_load)

@@ -13,7 +13,7 @@ from wlplan.models.errors import InputError
 from wlplan.models.neural import NeuralWorldModel
 from wlplan.models.training import TrainConfig, load_networks, save, train
 
-SHIPPED_IDENTITY = "neural-31f7988633310693"
+SHIPPED_IDENTITY = "neural-a1c0499a2b91b076"
 
 
 @pytest.fixture(scope="module")
