@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from wlplan.engine.paired import pair_up, paired_gain
 from wlplan.engine.search import STRATEGIES
 from wlplan.engine.settings import TREE_DEPTH
 from wlplan.engine.tables import table2_rows
@@ -108,6 +109,97 @@ def table2(recs: list, horizon: int) -> tuple[str, dict]:
     return f"{over}, N = {horizon}, w = [2, 1, 1].\n\n" + "".join(lines + per_pile), numbers
 
 
+def pile_sets(recs: list) -> dict[str, set]:
+    """The piles of the records in sets of ten seeds (0–9, 10–19, ...), others apart."""
+    sets: dict[str, set] = defaultdict(set)
+    for r in recs:
+        if isinstance(r.pile, int):
+            k = r.pile // 10
+            sets[f"seeds {10 * k}–{10 * k + 9}"].add(r.pile)
+        else:
+            sets["other piles"].add(r.pile)
+    return dict(sorted(sets.items(), key=lambda kv: _pile_order(min(kv[1], key=_pile_order))))
+
+
+def objectives(recs: list, strategy: str, depth: int, horizon: int, *, closed: bool = False,
+               kind: str = "executed") -> dict:
+    """{pile: Σ wᵀP} of the searches with w = [2, 1, 1] of this setting (tree d = 1 stands in
+    for greedy where the job ran no greedy baseline at that horizon)."""
+    def pick(s, d):
+        return {r.pile: getattr(r.objective, kind) for r in recs
+                if r.strategy == s and r.depth == d and len(r.cycles) == horizon
+                and r.closed_loop == closed and _is_default(r)}
+
+    got = pick(strategy, depth)
+    if not got and strategy == "greedy":
+        got = pick("tree", 1)
+    return got
+
+
+COMPARISONS = (  # (label, X, Y, horizon): the gain of X over Y
+    ("greedy over nominal", ("greedy", 1), ("nominal", 1), 15),
+    ("max-loading over greedy", ("max-loading", 1), ("greedy", 1), 15),
+    ("tree d=4 over greedy", ("tree", 4), ("greedy", 1), 15),
+    ("tree d=4 over greedy", ("tree", 4), ("greedy", 1), 10),
+    ("tree d=4 over greedy", ("tree", 4), ("greedy", 1), 5),
+)
+
+
+def paired_section(recs: list) -> list[str]:
+    """Markdown: the paired gains (executed and predicted, 95 % CI, wins) per pile set."""
+    sets = pile_sets(recs)
+    if len(sets) > 1:
+        sets["all piles"] = set().union(*sets.values())
+    rows = [(label, x, y, n, False) for label, x, y, n in COMPARISONS]
+    for s in (*BASELINES, "tree"):
+        d = TREE_DEPTH if s == "tree" else 1
+        rows.append((f"{s} d={d}: closed over open loop", (s, d), (s, d), HORIZON, True))
+    md = ["## Paired comparisons\n\n",
+          "Gain of X over Y in Σ wᵀP, pile by pile ((Y − X) / Y; positive: X better), mean "
+          "over the piles with its 95 % confidence interval (paired t, n − 1 degrees of "
+          "freedom), and the piles each side wins. Executed = replayed in the reference "
+          "simulator; predicted = the world model's. w = [2, 1, 1].\n\n",
+          "| comparison | N | piles | executed gain [95 % CI] | X / Y wins | "
+          "predicted gain [95 % CI] | X / Y wins |\n", "|---|---|---|---|---|---|---|\n"]
+    for name, members in sets.items():
+        sub = [r for r in recs if r.pile in members]
+        for label, (xs, xd), (ys, yd), n, loop in rows:
+            ex, pr = (paired_gain(*pair_up(
+                objectives(sub, xs, xd, n, closed=loop, kind=kind),
+                objectives(sub, ys, yd, n, closed=False, kind=kind)))
+                for kind in ("executed", "predicted"))
+            if ex.n == 0:
+                continue
+            md.append(f"| {label} | {n} | {name} ({ex.n}) | {ex.text()} | {ex.x_wins} / "
+                      f"{ex.y_wins} | {pr.text()} | {pr.x_wins} / {pr.y_wins} |\n")
+    return md + ["\n"]
+
+
+def depth_gains(recs: list, horizon: int, kind: str = "executed") -> dict:
+    """{d: Paired gain of depth d over d = 1} for the tree searches at this horizon."""
+    base = objectives(recs, "tree", 1, horizon, kind=kind)
+    depths = sorted({r.depth for r in recs if r.strategy == "tree" and len(r.cycles) == horizon
+                     and not r.closed_loop and _is_default(r)})
+    return {d: paired_gain(*pair_up(objectives(recs, "tree", d, horizon, kind=kind), base))
+            for d in depths}
+
+
+def saturation_depth(recs: list, horizon: int, kind: str = "executed") -> int | None:
+    """Smallest d whose objective is not significantly worse than the best depth's (the
+    paired interval of the best depth's gain over it includes zero): where the gain
+    stops growing."""
+    gains = depth_gains(recs, horizon, kind)
+    if not gains:
+        return None
+    best = max(gains, key=lambda d: gains[d].mean if gains[d].n else -math.inf)
+    top = objectives(recs, "tree", best, horizon, kind=kind)
+    for d in sorted(gains):
+        g = paired_gain(*pair_up(top, objectives(recs, "tree", d, horizon, kind=kind)))
+        if d == best or not (g.n and g.low > 0):
+            return d
+    return best
+
+
 def depth_sweep(recs: list) -> dict[int, dict]:
     """{N: {d: (mean objective executed, predicted, requested, computed, n piles)}}."""
     out: dict[int, dict] = defaultdict(dict)
@@ -140,27 +232,36 @@ def _plt():
     return plt
 
 
-def _fig_depth(sweeps: dict, path: Path) -> None:
-    """Left: Σ wᵀP against d, as % change from each curve's smallest d (horizons differ 3×
-    in scale, so raw sums would flatten every curve); right: predictions per search."""
+def _fig_depth(recs: list, sweeps: dict, path: Path) -> None:
+    """Per horizon: the paired gain of each depth over d = 1 (mean over piles, 95 % band),
+    executed and predicted; last panel: predictions per search."""
     plt = _plt()
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4), dpi=110)
-    for n, sw in sorted(sweeps.items()):
+    hs = sorted(sweeps, reverse=True)
+    fig, axes = plt.subplots(1, len(hs) + 1, figsize=(4.2 * (len(hs) + 1), 3.8), dpi=110)
+    for ax, n in zip(axes, hs, strict=False):
+        for kind, style, color in (("executed", "o-", "C0"), ("predicted", "x--", "C1")):
+            g = depth_gains(recs, n, kind)
+            ds = [d for d in sorted(g) if g[d].n]
+            mean = np.array([100 * g[d].mean for d in ds])
+            low = np.array([100 * g[d].low for d in ds])
+            high = np.array([100 * g[d].high for d in ds])
+            ax.plot(ds, mean, style, color=color, ms=4, label=kind)
+            ok = ~np.isnan(low)
+            ax.fill_between(np.array(ds)[ok], low[ok], high[ok], color=color, alpha=0.2)
+        ax.axhline(0, color="0.6", lw=0.8)
+        ax.set(xlabel="search depth d", title=f"N = {n}",
+               ylabel="gain over d = 1 in Σ wᵀP [%] (95 % band)")
+        ax.legend(fontsize=7)
+    b = axes[-1]
+    for n in hs:
+        sw = sweeps[n]
         ds = sorted(sw)
-        base = sw[ds[0]]
-        a.plot(ds, [100 * (sw[d][0] / base[0] - 1) for d in ds], "o-", label=f"N={n} executed")
-        a.plot(ds, [100 * (sw[d][1] / base[1] - 1) for d in ds], "x--", label=f"N={n} predicted")
-        b.semilogy(ds, [sw[d][2] for d in ds], "o-", label=f"N={n} requested")
+        b.semilogy(ds, [sw[d][2] for d in ds], "o-", ms=3, label=f"N={n} requested")
         comp = [(d, sw[d][3]) for d in ds if sw[d][3] > 0]  # 0: all charged to other searches
         if comp:
-            b.semilogy(*zip(*comp, strict=True), "x--", label=f"N={n} computed")
-    a.axhline(0, color="0.6", lw=0.8)
-    a.set_xlabel("search depth d")
-    a.set_ylabel("Σ wᵀP vs each curve's smallest d [%] (lower is better)")
-    b.set_xlabel("search depth d")
-    b.set_ylabel("predictions per search (mean over piles)")
-    a.legend(fontsize=7)
-    b.legend(fontsize=7)
+            b.semilogy(*zip(*comp, strict=True), "x--", ms=3, label=f"N={n} computed")
+    b.set(xlabel="search depth d", ylabel="predictions per search (mean over piles)")
+    b.legend(fontsize=6)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -256,14 +357,20 @@ def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
     if (out / "discussion.md").exists():  # written by people, kept across regenerations
         md.append("What agrees with the paper and what does not, and why: "
                   "[discussion.md](discussion.md).\n\n")
-    text, _ = table2(recs, n_main)
-    md += ["## Table 2: baselines\n\n", text, "\n"]
+    sets = pile_sets(recs)
+    for name, members in sets.items():
+        text, _ = table2([r for r in recs if r.pile in members], n_main)
+        title = f" ({name})" if len(sets) > 1 else ""
+        md += [f"## Table 2: baselines{title}\n\n", text, "\n"]
     md += _figs_for_pile(recs, n_main, fig)
     sweeps = depth_sweep(recs)
+    md += paired_section(recs)
     if sweeps:
-        _fig_depth(sweeps, fig / "depth_sweep.png")
+        _fig_depth(recs, sweeps, fig / "depth_sweep.png")
         md += ["## Performance and predictions against depth (Fig. 5)\n\n",
                "![depth](figures/depth_sweep.png)\n\n",
+               "The bands are the 95 % confidence intervals of the mean paired gain over "
+               "d = 1 across the piles (paired t).\n\n",
                "Requested and computed predictions are means per search. *Computed* counts "
                "what a search caused to be computed: an entry several searches of the job "
                "ask for is charged to the first, so shallow searches that share the "
@@ -274,8 +381,11 @@ def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
             for d, v in sorted(sw.items()):
                 md.append(f"| {n} | {d} | {v[0]:.3f} | {v[1]:.3f} | {v[2]:.0f} | {v[3]:.0f} | "
                           f"{v[4]} |\n")
-            md.append(f"\nConvergence depth for N = {n} (smallest d within "
-                      f"{CONVERGENCE:.1%} of the best mean objective): predicted "
+            md.append(f"\nN = {n}: the executed gain stops growing at d = "
+                      f"{saturation_depth(recs, n)} (the smallest depth not significantly "
+                      f"worse than the best, paired t at 95 %; predicted: d = "
+                      f"{saturation_depth(recs, n, 'predicted')}); within "
+                      f"{CONVERGENCE:.1%} of the best mean objective: predicted "
                       f"{convergence_depth(sw, 1)}, executed {convergence_depth(sw, 0)}.\n\n")
         _fig_per_cycle(recs, fig / "predictions_per_cycle.png", n_main)
         md += ["## Predictions per cycle (Fig. 6)\n\n",
@@ -316,6 +426,12 @@ def _figs_for_pile(recs, horizon, fig) -> list[str]:
                       f"(right){short}.\n\n![{name} after {k}](figures/after5_{name}.png)\n")
         plot_subtasks(r, fig / f"cycles_{name}.png")
         md.append(f"![{name} cycles](figures/cycles_{name}.png)\n\n")
+    tree4 = [r for r in picks if r.strategy == "tree" and r.depth == TREE_DEPTH]
+    if tree4:
+        plot_subtasks(tree4[0], fig / f"cycles_tree-d{TREE_DEPTH}.png")
+        md.append(f"Per-cycle subtask costs of tree search d = {TREE_DEPTH} (beside the "
+                  "baselines' above).\n\n"
+                  f"![tree cycles](figures/cycles_tree-d{TREE_DEPTH}.png)\n\n")
     for d in (1, 4):
         tree = [r for r in picks if r.strategy in ("tree", "greedy") and r.depth == d
                 and (r.strategy == "tree" or d == 1)]

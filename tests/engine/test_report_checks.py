@@ -298,7 +298,8 @@ def test_figure_readability(study, tmp_path, monkeypatch):
     assert [t.get_text() for t in ax.get_legend().get_texts()] == ["dig region",
                                                                    "receiver (dump)"]
 
-    report_mod._fig_depth({2: {1: (10, 10, 5, 5, 2), 2: (9, 9, 8, 8, 2)},
-                           3: {2: (20, 20, 5, 5, 2), 3: (19, 19, 8, 8, 2)}},
-                          tmp_path / "depth.png")
-    assert figs.pop().axes[0].get_ylabel().startswith("Σ wᵀP vs each curve's smallest d")
+    recs = report_mod.load_records(study)
+    report_mod._fig_depth(recs, report_mod.depth_sweep(recs), tmp_path / "depth.png")
+    ax = figs.pop().axes[0]
+    assert ax.get_ylabel().startswith("gain over d = 1") and ax.get_title() == "N = 2"
+    assert {line.get_label() for line in ax.get_lines()} >= {"executed", "predicted"}
