@@ -1,6 +1,6 @@
 """World-model speed on one core: ψ + optimal action per candidate, and Φ per expansion.
 
-    python benchmarks/bench_world_model.py [--repeats R] [--weights DIR] [--tiny]
+    python benchmarks/bench_world_model.py [--repeats R] [--weights DIR] [--compare DIR] [--tiny]
 
 Candidates are distinct (pile, pose) pairs — listup poses of four reference
 piles, each jittered so no two share a window — so the per-pose work (cutout,
@@ -42,10 +42,64 @@ def _time(fn, repeats: int) -> float:
     return statistics.median(ts)
 
 
+def _timings(model, piles, sizes, n1: int, repeats: int) -> dict[str, tuple[int, float]]:
+    """{what: (candidates, ms per candidate)} of one model on the same candidates."""
+    rng = np.random.default_rng(0)
+    out = {}
+    for n in sizes:
+        hs, poses = _candidates(n, piles, rng)
+        t = _time(lambda hs=hs, poses=poses: model.plan_loads(hs, poses), repeats)
+        out[f"psi + optimal action, batched {n}"] = (n, t / n * 1e3)
+    hs, poses = _candidates(n1, piles, rng)
+
+    def one_at_a_time():
+        for h, p in zip(hs, poses, strict=True):
+            model.plan_loads([h], p[None])
+
+    out["psi + optimal action, one at a time"] = (n1, _time(one_at_a_time, repeats) / n1 * 1e3)
+    a = rng.uniform(0, 1, (n1, 4))
+
+    def expand_one():
+        for h, p, a_ in zip(hs, poses, a, strict=True):
+            model.expand([h], p[None], a_[None])
+
+    out["phi expansion (with replace + repose)"] = (n1, _time(expand_one, repeats) / n1 * 1e3)
+    t = _time(lambda: model.expand(hs, poses, a), repeats)
+    out["phi expansion, batched"] = (n1, t / n1 * 1e3)
+    return out
+
+
+def _weights_of(where: str) -> str:
+    """A weights folder: ``where`` itself, or models/weights/ of git revision ``where``
+    written to a temporary folder."""
+    import subprocess
+    import tempfile
+
+    if os.path.isdir(where):
+        return where
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = tempfile.mkdtemp(prefix="wlplan-weights-")
+    try:
+        tree = ["git", "-C", root, "ls-tree", "--name-only", f"{where}:models/weights"]
+        names = subprocess.run(tree, capture_output=True, text=True, check=True).stdout.split()
+        for name in names:
+            blob = subprocess.run(["git", "-C", root, "show", f"{where}:models/weights/{name}"],
+                                  capture_output=True, check=True).stdout
+            with open(os.path.join(out, name), "wb") as f:
+                f.write(blob)
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise SystemExit(f"--compare {where}: neither a folder nor a git revision with "
+                         f"models/weights/ ({exc})") from None
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--weights", default=None, help="weights folder (default: shipped)")
+    ap.add_argument("--compare", default=None, metavar="DIR|REV",
+                    help="a second model timed on the same candidates in this run: a weights "
+                         "folder, or a git revision whose models/weights/ is used")
     ap.add_argument("--tiny", action="store_true", help="smoke-test budget (one repeat, small)")
     args = ap.parse_args(argv)
 
@@ -56,37 +110,32 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)  # one core, as the paper's per-candidate figures
     repeats = 1 if args.tiny else args.repeats
     sizes = (8,) if args.tiny else (64, 256)
+    n1 = 4 if args.tiny else 32
     model = NeuralWorldModel.load(args.weights)
-    rng = np.random.default_rng(0)
+    other = NeuralWorldModel.load(_weights_of(args.compare)) if args.compare else None
     piles = [reference_pile(s) for s in range(1 if args.tiny else 4)]
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"torch {torch.__version__}, 1 thread; model {model.identity}")
-    print("what                                    candidates   ms/candidate")
-    for n in sizes:
-        hs, poses = _candidates(n, piles, rng)
-        t = _time(lambda hs=hs, poses=poses: model.plan_loads(hs, poses), repeats)
-        print(f"psi + optimal action, batched           {n:10d}   {t / n * 1e3:12.3f}")
-    n1 = 4 if args.tiny else 32
-    hs, poses = _candidates(n1, piles, rng)
-
-    def one_at_a_time():
-        for h, p in zip(hs, poses, strict=True):
-            model.plan_loads([h], p[None])
-
-    t = _time(one_at_a_time, repeats)
-    print(f"psi + optimal action, one at a time     {n1:10d}   {t / n1 * 1e3:12.3f}")
-    a = rng.uniform(0, 1, (n1, 4))
-
-    def expand_one():
-        for h, p, a_ in zip(hs, poses, a, strict=True):
-            model.expand([h], p[None], a_[None])
-
-    t = _time(expand_one, repeats)
-    print(f"phi expansion (with replace + repose)   {n1:10d}   {t / n1 * 1e3:12.3f}")
-    t = _time(lambda: model.expand(hs, poses, a), repeats)
-    print(f"phi expansion, batched                  {n1:10d}   {t / n1 * 1e3:12.3f}")
+          f"torch {torch.__version__}, 1 thread; model {model.identity}"
+          + (f", compared with {other.identity}" if other else ""))
+    ours = _timings(model, piles, sizes, n1, repeats)
+    theirs = _timings(other, piles, sizes, n1, repeats) if other else {}
+    head = "what                                    candidates   ms/candidate"
+    print(head + (f"   {other.identity} ms   ratio" if other else ""))
+    for what, (n, ms) in ours.items():
+        row = f"{what:<40s}{n:10d}   {ms:12.3f}"
+        if other:
+            base = theirs[what][1]
+            row += f"   {base:{len(other.identity) + 3}.3f}   {ms / base:5.2f}"
+        print(row)
+    if other:
+        worst = max(ms / theirs[w][1] for w, (_, ms) in ours.items())
+        print(f"goal: per candidate no slower than {other.identity} (ratio <= 1.00); "
+              f"worst ratio {worst:.2f} (a speed goal, printed, not enforced)")
     # What is timed must also be right: batched and one at a time give the same answers
     # (float32 rows differ in the last bits with the batch they are computed in).
+    rng = np.random.default_rng(1)
+    hs, poses = _candidates(n1, piles, rng)
+    a = rng.uniform(0, 1, (n1, 4))
     batched = model.plan_loads(hs, poses)
     single = [model.plan_loads([h], p[None]) for h, p in zip(hs, poses, strict=True)]
     ok_plan = (np.allclose(batched.a_load, np.vstack([s.a_load for s in single]), atol=1e-5)
@@ -97,25 +146,27 @@ def main(argv=None) -> int:
                  for k, h, p, a_ in zip(kids, hs, poses, a, strict=True))
     print(f"check: batched == one at a time (actions, costs to 1e-5): {ok_plan}; "
           f"phi batched == one at a time (heights to 1e-5 m): {ok_phi}")
-    err = _psi_mass_error(model)
-    ok_psi = err <= PSI_MASS_BOUND  # NaN fails too
+    err, guess = _psi_mass_error(model)
+    ok_psi = err <= PSI_MASS_SHARE * guess  # NaN fails too
     print(f"check: psi's M against the simulator's on {FIDELITY_LOADINGS} held-out loadings "
-          f"(mean |error| / mean M {err:.3f}, must be <= {PSI_MASS_BOUND}): {ok_psi}")
+          f"(mean |error| / mean M {err:.3f}, must be <= {PSI_MASS_SHARE} x {guess:.3f}, the "
+          f"error of their own mean mass as a constant guess): {ok_psi}")
     return 0 if ok_plan and ok_phi and ok_psi else 1
 
 
 # The check above holds for any weights, wrong ones too; this one asks whether ψ knows
-# the loads it is timed on. Measured on these 8 loadings: shipped weights 1.4 % (1.6 % on
-# the card's test set); ψ with freshly initialised weights 13 %; the loadings' own mean
-# mass as a constant guess 10.5 % (random actions mostly fill the bucket, so M varies
-# little and the bound must sit well under that).
-PSI_MASS_BOUND = 0.05
-FIDELITY_LOADINGS = 8
+# the loads it is timed on: its mass error must be at most half that of the loadings'
+# own mean mass used as a constant guess (an oracle constant, so a ψ that predicts
+# one typical load fails). On these 16 loadings the shipped weights give 3.1 %, the
+# constant guess 14.5 %, the sim-1 world model's weights (neural-31f7988633310693) 25 %.
+PSI_MASS_SHARE = 0.5
+FIDELITY_LOADINGS = 16
 
 
-def _psi_mass_error(model) -> float:
+def _psi_mass_error(model) -> tuple[float, float]:
     """ψ's mass error on loadings simulated here, as tests/models/test_neural.py's accuracy
-    floor computes it: mean |M_ψ - M_sim| / mean M_sim. The loadings are the data set's
+    floor computes it: mean |M_ψ - M_sim| / mean M_sim, and the same error of the
+    loadings' mean mass as a constant prediction. The loadings are the data set's
     own (models.dataset.random_loadings: chained, jittered listup poses, uniform random
     actions) on piles 2,000,000 and 2,000,001, which no training run uses."""
     from wlplan.models.dataset import random_loadings
@@ -128,7 +179,8 @@ def _psi_mass_error(model) -> float:
     actions = np.array([a for _, _, a, _ in rows])
     executed = np.array([r.mass for _, _, _, r in rows])
     predicted = model.predict_loads(piles, poses, actions).mass
-    return float(relative_error(predicted, executed))
+    guess = np.full_like(executed, executed.mean())
+    return float(relative_error(predicted, executed)), float(relative_error(guess, executed))
 
 
 if __name__ == "__main__":

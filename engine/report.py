@@ -63,8 +63,17 @@ def dedupe(recs: list) -> tuple[list, int]:
     return kept, len(recs) - len(kept)
 
 
+def _seed(pile) -> int | None:
+    """The reference seed of a pile label (``3`` or ``"seed-3"``), None for other piles."""
+    if isinstance(pile, int):
+        return pile
+    m = re.fullmatch(r"seed-(\d+)", str(pile))
+    return int(m.group(1)) if m else None
+
+
 def _pile_order(pile):
-    return isinstance(pile, str), pile  # piles may be seeds (int) or labels (str)
+    seed = _seed(pile)  # reference piles in seed order, then other labels by name
+    return (0, seed, "") if seed is not None else (1, 0, str(pile))
 
 
 def _is_default(rec) -> bool:
@@ -113,8 +122,8 @@ def pile_sets(recs: list) -> dict[str, set]:
     """The piles of the records in sets of ten seeds (0–9, 10–19, ...), others apart."""
     sets: dict[str, set] = defaultdict(set)
     for r in recs:
-        if isinstance(r.pile, int):
-            k = r.pile // 10
+        if (seed := _seed(r.pile)) is not None:
+            k = seed // 10
             sets[f"seeds {10 * k}–{10 * k + 9}"].add(r.pile)
         else:
             sets["other piles"].add(r.pile)
