@@ -31,41 +31,45 @@ def _candidates(n: int, piles, rng) -> tuple[list, np.ndarray]:
     return [cands[i][0] for i in idx], poses
 
 
-def _time(fn, repeats: int) -> float:
-    """Median seconds of ``fn()`` over ``repeats`` runs after one warm-up."""
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
+def _time(fns, repeats: int) -> list[float]:
+    """Median seconds of each ``fn()`` in ``fns`` over ``repeats`` rounds after one warm-up;
+    the functions take turns within each round, so a change in the machine's load falls
+    on all of them alike."""
+    for fn in fns:
         fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts)
+    ts = [[] for _ in fns]
+    for _ in range(repeats):
+        for t, fn in zip(ts, fns, strict=True):
+            t0 = time.perf_counter()
+            fn()
+            t.append(time.perf_counter() - t0)
+    return [statistics.median(t) for t in ts]
 
 
-def _timings(model, piles, sizes, n1: int, repeats: int) -> dict[str, tuple[int, float]]:
-    """{what: (candidates, ms per candidate)} of one model on the same candidates."""
+def _timings(models, piles, sizes, n1: int, repeats: int) -> dict[str, tuple[int, list]]:
+    """{what: (candidates, [ms per candidate of each model])} on the same candidates."""
     rng = np.random.default_rng(0)
     out = {}
     for n in sizes:
         hs, poses = _candidates(n, piles, rng)
-        t = _time(lambda hs=hs, poses=poses: model.plan_loads(hs, poses), repeats)
-        out[f"psi + optimal action, batched {n}"] = (n, t / n * 1e3)
+        ts = _time([lambda m=m, h=hs, p=poses: m.plan_loads(h, p) for m in models], repeats)
+        out[f"psi + optimal action, batched {n}"] = (n, [t / n * 1e3 for t in ts])
     hs, poses = _candidates(n1, piles, rng)
-
-    def one_at_a_time():
-        for h, p in zip(hs, poses, strict=True):
-            model.plan_loads([h], p[None])
-
-    out["psi + optimal action, one at a time"] = (n1, _time(one_at_a_time, repeats) / n1 * 1e3)
     a = rng.uniform(0, 1, (n1, 4))
 
-    def expand_one():
-        for h, p, a_ in zip(hs, poses, a, strict=True):
-            model.expand([h], p[None], a_[None])
+    def one_at_a_time(m):
+        for h, p in zip(hs, poses, strict=True):
+            m.plan_loads([h], p[None])
 
-    out["phi expansion (with replace + repose)"] = (n1, _time(expand_one, repeats) / n1 * 1e3)
-    t = _time(lambda: model.expand(hs, poses, a), repeats)
-    out["phi expansion, batched"] = (n1, t / n1 * 1e3)
+    def expand_one(m):
+        for h, p, a_ in zip(hs, poses, a, strict=True):
+            m.expand([h], p[None], a_[None])
+
+    for what, fn in (("psi + optimal action, one at a time", one_at_a_time),
+                     ("phi expansion (with replace + repose)", expand_one),
+                     ("phi expansion, batched", lambda m: m.expand(hs, poses, a))):
+        ts = _time([lambda m=m, fn=fn: fn(m) for m in models], repeats)
+        out[what] = (n1, [t / n1 * 1e3 for t in ts])
     return out
 
 
@@ -117,20 +121,19 @@ def main(argv=None) -> int:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"torch {torch.__version__}, 1 thread; model {model.identity}"
           + (f", compared with {other.identity}" if other else ""))
-    ours = _timings(model, piles, sizes, n1, repeats)
-    theirs = _timings(other, piles, sizes, n1, repeats) if other else {}
+    rows = _timings([model] + ([other] if other else []), piles, sizes, n1, repeats)
     head = "what                                    candidates   ms/candidate"
     print(head + (f"   {other.identity} ms   ratio" if other else ""))
-    for what, (n, ms) in ours.items():
-        row = f"{what:<40s}{n:10d}   {ms:12.3f}"
+    for what, (n, ms) in rows.items():
+        row = f"{what:<40s}{n:10d}   {ms[0]:12.3f}"
         if other:
-            base = theirs[what][1]
-            row += f"   {base:{len(other.identity) + 3}.3f}   {ms / base:5.2f}"
+            row += f"   {ms[1]:{len(other.identity) + 3}.3f}   {ms[0] / ms[1]:5.2f}"
         print(row)
     if other:
-        worst = max(ms / theirs[w][1] for w, (_, ms) in ours.items())
+        worst = max(ms[0] / ms[1] for _, ms in rows.values())
         print(f"goal: per candidate no slower than {other.identity} (ratio <= 1.00); "
-              f"worst ratio {worst:.2f} (a speed goal, printed, not enforced)")
+              f"worst ratio {worst:.2f} (a speed goal, printed, not enforced; the two models "
+              "take turns in each timing round)")
     # What is timed must also be right: batched and one at a time give the same answers
     # (float32 rows differ in the last bits with the batch they are computed in).
     rng = np.random.default_rng(1)
