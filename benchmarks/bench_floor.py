@@ -1,20 +1,33 @@
 """Where a search's compute goes, and the fastest a job could run on these cores.
 
-    python benchmarks/bench_floor.py [--pile 3 --depth 4 --horizon 15] [--job DIR/job.json ...]
+    python benchmarks/bench_floor.py [--piles 0-9 --depth 4 --horizon 15] [--pile 3]
+                                     [--baseline REV] [--repeat K] [--job DIR/job.json ...]
     python benchmarks/bench_floor.py --quick        # a smoke test (pile 0, d = 1, N = 2)
 
-1. One whole search (tree, in-process, batched evaluator, one torch thread),
-   after a warm-up run: its time and cost per computed prediction, then, in a
-   second run with timers on the functions that do the work, the share of its
-   time in φ, ψ's encoder, ψ's descent, the write-back and repose correction,
-   listup, cutouts, the V-turn look-up and hashing. The check (the script
-   exits 1 if it fails): the search's first decision is the one the serial
-   evaluator (one prediction at a time, the paper's way) makes at the same pile
-   (same pose to 1e-6, action to 1e-5).
-2. For each ``--job`` (a ``job.json`` that ``wlplan run`` wrote): the workers'
+1. The ms per computed prediction in one process: one tree search per pile of
+   ``--piles`` (in-process, batched evaluator, one torch thread), after a
+   warm-up search, timed in a fresh subprocess; the figure is the sum of the
+   searches' wall-clock over the sum of their computed predictions.
+   ``--baseline REV`` runs the same protocol with git revision REV (checked out
+   into a temporary ``git worktree``, imported ahead of the installed package,
+   as ``bench_simulator.py`` does), alternating with this code ``--repeat``
+   times (each side's best run counts), and prints this / baseline. The checks
+   (the script exits 1 if one fails): every pile's plan has the baseline's
+   decisions (dig poses within 1e-6, actions within 1e-5), and the ratio is at
+   most 0.5 (the goal of the engine-speed issue).
+2. For ``--pile``, in this process with timers on the functions that do the
+   work: the share of a search's time in φ, ψ's encoder, ψ's descent, the
+   write-back and repose correction, listup, cutouts, the V-turn look-up and
+   hashing. Check: the search's first decision is the one the serial evaluator
+   (one prediction at a time, the paper's way) makes at the same pile.
+3. For each ``--job`` (a ``job.json`` that ``wlplan run`` wrote): the workers'
    busy seconds. They count only evaluation and expansion calls, so the busiest
    worker's is what the job graph would take with a driver and a Ray that cost
    nothing: a floor no scheduling change can go below on that machine.
+
+``--json PATH`` writes section 1's figures (ms per computed prediction, the
+machine, the date): the in-process figure ``wlplan report`` compares a job's
+graph with (docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -22,9 +35,48 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+GOAL = 0.5  # this / baseline ms per computed prediction (the engine-speed issue)
+
+# Section 1's protocol, run in a fresh process by this code and by the baseline's
+# (stdin: the piles, depth and horizon; stdout: per pile its time, counts and plan).
+# It uses only what every revision has: plan, run, BatchedEvaluator, load_model.
+_TIMER = r'''
+import json, sys, time
+import torch
+from wlplan.engine.evaluators import BatchedEvaluator, run
+from wlplan.engine.loaders import load_model
+from wlplan.engine.search import plan
+from wlplan.models.candidates import Settings
+from wlplan.models.pile import reference_pile
+from wlplan.models.vturn_table import VTurnTable
+spec = json.load(sys.stdin)
+torch.set_num_threads(1)
+model = load_model("neural")
+table = VTurnTable.open_or_build(progress=False)
+def search(seed, horizon):
+    ev = BatchedEvaluator(model, table)
+    hf = reference_pile(seed)
+    t0 = time.perf_counter()
+    res = run(plan(hf, strategy="tree", depth=min(spec["depth"], horizon), horizon=horizon,
+                   settings=Settings()), ev)
+    return time.perf_counter() - t0, ev.counters, res
+search(spec["piles"][0], 2)  # warm-up: Numba's cached kernels, torch's first calls
+out = {"model": model.identity, "piles": []}
+for seed in spec["piles"]:
+    wall, c, res = search(seed, spec["horizon"])
+    cycles = [[*map(float, k.pose), *map(float, k.a_load), *map(float, k.load),
+               *map(float, k.vturn), float(k.q)] for k in res.cycles]
+    out["piles"].append({"seed": seed, "wall_s": wall, "computed": c.computed,
+                         "requested": c.requested, "cycles": cycles})
+json.dump(out, sys.stdout)
+'''
 
 # (module, attribute, label): the functions timed, by the name their callers look
 # them up under; a part nested in another is indented
@@ -114,28 +166,144 @@ def _job_floor(path: Path) -> str:
             f"{per:.3f} core-ms per computed prediction")
 
 
+def run_timer(spec: dict, *, pythonpath: str | None = None) -> dict:
+    """Section 1's protocol in a fresh process; ``pythonpath`` puts another ``wlplan`` first."""
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    proc = subprocess.run([sys.executable, "-c", _TIMER], input=json.dumps(spec), env=env,
+                          capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"timing run failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout)
+
+
+def baseline_path(rev: str, workdir: Path) -> str:
+    """A PYTHONPATH under which ``wlplan`` is revision ``rev`` of this repository."""
+    tree = workdir / "tree"
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+                   check=True, capture_output=True)
+    shim = workdir / "shim" / "wlplan"
+    shim.mkdir(parents=True)
+    (shim / "__init__.py").write_text("")
+    for name in ("engine", "workers", "models"):
+        (shim / name).symlink_to(tree / name)
+    return str(shim.parent)
+
+
+def ms_per_prediction(run: dict) -> float:
+    """The searches' summed wall-clock over their summed computed predictions, ms."""
+    piles = run["piles"]
+    return sum(p["wall_s"] for p in piles) / max(sum(p["computed"] for p in piles), 1) * 1e3
+
+
+def compare_plans(a: dict, b: dict) -> tuple[bool, str]:
+    """Whether two runs made the same decisions on every pile (dig poses within 1e-6,
+    actions within 1e-5), and how far their numbers lie apart."""
+    import numpy as np
+
+    same, bits, da, dq = True, True, 0.0, 0.0
+    for pa, pb in zip(a["piles"], b["piles"], strict=True):
+        x, y = np.array(pa["cycles"]).reshape(-1, 15), np.array(pb["cycles"]).reshape(-1, 15)
+        if x.shape != y.shape:
+            same = bits = False
+            continue
+        bits = bits and bool(np.array_equal(x, y))
+        same = (same and bool(np.allclose(x[:, :3], y[:, :3], rtol=0, atol=1e-6))
+                and bool(np.allclose(x[:, 3:7], y[:, 3:7], rtol=0, atol=1e-5)))
+        da = max(da, float(np.abs(x[:, 3:7] - y[:, 3:7]).max(initial=0.0)))
+        dq = max(dq, float((np.abs(x[:, 14] - y[:, 14]) / np.abs(y[:, 14])).max(initial=0.0)))
+    return same, (f"bit for bit: {bits}; largest action difference {da:.1e}, "
+                  f"largest relative Q difference {dq:.1e}")
+
+
+def _parse_piles(text: str) -> list[int]:
+    if "-" in text:
+        lo, hi = text.split("-")
+        return list(range(int(lo), int(hi) + 1))
+    return [int(v) for v in text.split(",")]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--pile", type=int, default=3)
+    ap.add_argument("--piles", type=_parse_piles, default=list(range(10)),
+                    help="reference pile seeds timed in section 1: 0-9 or 0,3,5")
+    ap.add_argument("--pile", type=int, default=3, help="the pile profiled in section 2")
     ap.add_argument("--depth", type=int, default=4)
     ap.add_argument("--horizon", type=int, default=15)
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help="also time git revision REV on the same searches, in this run")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="timing runs per side, alternating with the baseline's")
+    ap.add_argument("--json", type=Path, default=None, help="write section 1's figures here")
     ap.add_argument("--job", type=Path, nargs="*", default=[],
                     help="job.json files written by `wlplan run`")
     ap.add_argument("--quick", action="store_true", help="pile 0, d = 1, N = 2: a smoke test")
     args = ap.parse_args(argv)
     if args.quick:
-        args.pile, args.depth, args.horizon = 0, 1, 2
+        args.piles, args.pile, args.depth, args.horizon = [0], 0, 1, 2
+    if args.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {args.repeat}")
 
     import torch
-    from wlplan.engine.evaluators import BatchedEvaluator, run
     from wlplan.engine.loaders import load_model
+
+    torch.set_num_threads(1)
+    model = load_model("neural")
+    print(f"machine: {_machine()}; world model {model.identity}")
+    spec = {"piles": args.piles, "depth": args.depth, "horizon": args.horizon}
+    ok = True
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            base_path = baseline_path(args.baseline, Path(tmp)) if args.baseline else None
+            runs, base_runs = [], []
+            for _ in range(args.repeat):
+                runs.append(run_timer(spec))
+                if base_path:
+                    base_runs.append(run_timer(spec, pythonpath=base_path))
+        finally:
+            if args.baseline:
+                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
+                                str(Path(tmp) / "tree")], capture_output=True, check=False)
+    mine = min(runs, key=ms_per_prediction)
+    ms = ms_per_prediction(mine)
+    computed = sum(p["computed"] for p in mine["piles"])
+    print(f"piles {_spans(args.piles)}, tree d={args.depth}, N={args.horizon}, in-process, one "
+          f"core: {sum(p['wall_s'] for p in mine['piles']):.2f} s, {computed} computed "
+          f"predictions, {ms:.3f} ms each (best of {args.repeat})")
+    if base_runs:
+        base = min(base_runs, key=ms_per_prediction)
+        ratio = ms / ms_per_prediction(base)
+        same, how = compare_plans(mine, base)
+        bcomp = sum(p["computed"] for p in base["piles"])
+        print(f"baseline {args.baseline}: {ms_per_prediction(base):.3f} ms per computed "
+              f"prediction ({bcomp} computed); this / baseline = {ratio:.2f} (goal <= {GOAL})")
+        print(f"check: every plan has the baseline's decisions (poses 1e-6, actions 1e-5; "
+              f"{how}): {same}")
+        print(f"check: this / baseline <= {GOAL}: {ratio <= GOAL}")
+        ok = same and ratio <= GOAL
+    if args.json:
+        from wlplan.engine.records import Machine
+
+        args.json.write_text(json.dumps({
+            "ms_per_computed_prediction": ms, "computed": computed, "piles": args.piles,
+            "depth": args.depth, "horizon": args.horizon, "model": mine["model"],
+            "machine": Machine.here().to_json(), "date": time.strftime("%Y-%m-%d"),
+        }, indent=1))
+    ok = _profile(model, args) and ok
+    for path in args.job:
+        print(_job_floor(path))
+    return 0 if ok else 1
+
+
+def _profile(model, args) -> bool:
+    """Section 2 on ``args.pile``; whether its first decision is the serial evaluator's."""
+    from wlplan.engine.evaluators import BatchedEvaluator, run
     from wlplan.engine.search import plan
     from wlplan.models.candidates import Settings
     from wlplan.models.pile import reference_pile
     from wlplan.models.vturn_table import VTurnTable
 
-    torch.set_num_threads(1)
-    model = load_model("neural")
     table = VTurnTable.open_or_build(progress=False)
     hf = reference_pile(args.pile)
 
@@ -144,27 +312,34 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         res = run(plan(hf, strategy="tree", depth=args.depth, horizon=args.horizon,
                        settings=Settings()), ev)
-        return res, ev.counters, time.perf_counter() - t0
+        return res, time.perf_counter() - t0
 
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores (torch 1 thread), Python "
-          f"{platform.python_version()}; world model {model.identity}")
-    search()  # warm-up: Numba's cached kernels, torch's first calls
-    result, counters, wall = search()
+    result, _ = search()  # also the warm-up
     with _Timers() as timers:
-        _, _, wall_t = search()
-    print(f"pile {args.pile}, tree d={args.depth}, N={args.horizon}, in-process, one core: "
-          f"{wall:.2f} s, {counters.computed} computed predictions, "
-          f"{wall / max(counters.computed, 1) * 1e3:.3f} ms each (timed run: {wall_t:.2f} s)")
+        _, wall = search()
+    print(f"pile {args.pile}, where the time goes (a run with timers: {wall:.2f} s)")
     for label, seconds in timers.seconds.items():
-        print(f"    {label:<38} {seconds:7.2f} s {100 * seconds / wall_t:5.1f} %")
+        print(f"    {label:<38} {seconds:7.2f} s {100 * seconds / wall:5.1f} %")
     nets = sum(timers.seconds[k] for k in NETWORKS)
     print(f"    {'networks (phi, psi encoder, descent)':<38} {nets:7.2f} s "
-          f"{100 * nets / wall_t:5.1f} %")
-    for path in args.job:
-        print(_job_floor(path))
+          f"{100 * nets / wall:5.1f} %")
     serial = _first_decision_agrees(hf, model, table, args, result.cycles[0])
     print(f"check: the first decision equals the serial evaluator's: {serial}")
-    return 0 if serial else 1
+    return serial
+
+
+def _machine() -> str:
+    from wlplan.engine.records import Machine
+
+    m = Machine.here()
+    return (f"{m.cpu}, {m.cores} cores, {m.memory_gib} GiB, Python {m.python} (torch 1 thread), "
+            f"{time.strftime('%Y-%m-%d')}")
+
+
+def _spans(piles: list[int]) -> str:
+    if piles == list(range(piles[0], piles[-1] + 1)) and len(piles) > 1:
+        return f"{piles[0]}-{piles[-1]}"
+    return ",".join(map(str, piles))
 
 
 if __name__ == "__main__":
