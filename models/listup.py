@@ -50,12 +50,15 @@ def _resample_closed(xy: np.ndarray, step: float) -> np.ndarray:
 def edge_headings(edge: np.ndarray, *, smoothing: float = EDGE_SMOOTHING) -> np.ndarray:
     """Heading [K] rad of the inward normal of a CCW edge polyline [K, 2] (smoothed)."""
     sigma = smoothing / _STEP
-    sx = gaussian_filter1d(edge[:, 0], sigma, mode="wrap")
-    sy = gaussian_filter1d(edge[:, 1], sigma, mode="wrap")
-    tx = np.roll(sx, -1) - np.roll(sx, 1)
-    ty = np.roll(sy, -1) - np.roll(sy, 1)
+    # x and y smoothed in one call: scipy filters each line on its own, so this is the
+    # two separate filters' result
+    sxy = gaussian_filter1d(edge.T, sigma, axis=1, mode="wrap")
+    t = np.empty_like(sxy)
+    t[:, 1:-1] = sxy[:, 2:] - sxy[:, :-2]
+    t[:, 0] = sxy[:, 1] - sxy[:, -1]
+    t[:, -1] = sxy[:, 0] - sxy[:, -2]
     # For a counter-clockwise boundary the interior lies to the left of the tangent.
-    return np.arctan2(ty, tx) + math.pi / 2
+    return np.arctan2(t[1], t[0]) + math.pi / 2
 
 
 def listup(
@@ -100,13 +103,6 @@ def _runs(inside: np.ndarray) -> list[np.ndarray]:
         return [np.arange(n)]
     start = int(np.argmin(inside))  # an outside sample: no run wraps past it
     order = (start + np.arange(n)) % n
-    runs, cur = [], []
-    for i in order:
-        if inside[i]:
-            cur.append(i)
-        elif cur:
-            runs.append(np.array(cur))
-            cur = []
-    if cur:
-        runs.append(np.array(cur))
-    return runs
+    flags = np.concatenate([[False], inside[order], [False]]).astype(np.int8)
+    edges = np.flatnonzero(np.diff(flags))  # run starts and ends, alternating
+    return [order[a:b] for a, b in zip(edges[0::2], edges[1::2], strict=True)]

@@ -70,6 +70,42 @@ def cutout(hf: Heightfield, pose, spec: WindowSpec = PSI_WINDOW) -> np.ndarray:
     )
 
 
+def cutouts(piles, poses: np.ndarray, spec: WindowSpec = PSI_WINDOW) -> np.ndarray:
+    """:func:`cutout` of each (pile, pose) pair, [B, n, n] float32 metres, bit for bit.
+
+    ``piles``: B heightfields (one object may repeat); ``poses``: [B, 3] (x m, y m,
+    θ rad). The affine maps of all rows are computed at once (the same operations
+    as ``_local_to_pixel``'s, elementwise), which is most of a cutout's cost.
+    """
+    poses = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+    out = np.empty((len(poses), spec.n, spec.n), np.float32)
+    if len(poses) == 0:
+        return out
+    x, y, th = poses.T
+    ox = np.array([hf.origin[0] for hf in piles])
+    oy = np.array([hf.origin[1] for hf in piles])
+    cell = np.array([hf.cell for hf in piles])
+    half = cell / 2
+    nx = np.array([hf.shape[1] for hf in piles])
+    ny = np.array([hf.shape[0] for hf in piles])
+    ok = (np.isfinite(poses).all(axis=1) & (ox - half <= x) & (x <= ox + (nx - 1) * cell + half)
+          & (oy - half <= y) & (y <= oy + (ny - 1) * cell + half))
+    if not ok.all():
+        i = int(np.argmin(ok))
+        check_pose(piles[i], poses[i])  # raises, naming the pose
+    c, s = np.cos(th), np.sin(th)
+    k = spec.cell / cell
+    u0, v0 = -spec.back + spec.cell / 2, -spec.side / 2 + spec.cell / 2
+    m = np.empty((len(poses), 2, 3))
+    m[:, 0, 0], m[:, 0, 1], m[:, 0, 2] = -s * k, c * k, (x + u0 * c - v0 * s - ox) / cell
+    m[:, 1, 0], m[:, 1, 1], m[:, 1, 2] = c * k, s * k, (y + u0 * s + v0 * c - oy) / cell
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    for i, hf in enumerate(piles):
+        cv2.warpAffine(hf.z, m[i], (spec.n, spec.n), dst=out[i], flags=flags,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+    return out
+
+
 def replace(
     hf: Heightfield, pose, window: np.ndarray, spec: WindowSpec = PHI_WINDOW
 ) -> Heightfield:
@@ -81,15 +117,24 @@ def replace(
     global change is corrected to the window's volume change, then heights are
     clipped at the ground.
     """
+    z = replace_heights(hf, pose, window, spec)
+    return hf if z is None else hf.with_z(z)
+
+
+def replace_heights(hf: Heightfield, pose, window: np.ndarray, spec: WindowSpec = PHI_WINDOW,
+                    *, before: np.ndarray | None = None) -> np.ndarray | None:
+    """:func:`replace`'s new heights as a writable [ny, nx] float32 copy (metres), or None
+    where the window is unchanged; ``before`` is ``cutout(hf, pose, spec)`` where the
+    caller has it already."""
     pose = check_pose(hf, pose)
     window = np.asarray(window, dtype=np.float32)
     if window.shape != (spec.n, spec.n):
         raise ValueError(f"window must be {spec.n}x{spec.n}, got {window.shape}")
     if not np.isfinite(window).all():
         raise ValueError("window holds non-finite heights")
-    delta_local = window - cutout(hf, pose, spec)
+    delta_local = window - (cutout(hf, pose, spec) if before is None else before)
     if not delta_local.any():
-        return hf
+        return None
     m_to_window = cv2.invertAffineTransform(_local_to_pixel(hf, pose, spec))
     iy0, iy1, ix0, ix1 = footprint(hf, pose, spec)
     # Resample onto the window's footprint only (a loading changes a few m² of a map
@@ -107,7 +152,7 @@ def replace(
         delta += (want - delta.sum()) * mag / mag.sum()
     z = np.array(hf.z, dtype=np.float32)
     z[iy0:iy1, ix0:ix1] = np.maximum(z[iy0:iy1, ix0:ix1] + delta, 0.0)
-    return hf.with_z(z)
+    return z
 
 
 def footprint(hf: Heightfield, pose, spec: WindowSpec = PHI_WINDOW, *,

@@ -89,3 +89,25 @@ def test_replace_on_the_footprint_equals_the_whole_map(seed):
         # Not guaranteed bit for bit (the box's translation is rounded anew, and its
         # sums run in another order), but measured equal on every pose of piles 0-5.
         assert np.abs(got.z - want).max() <= 1e-6
+
+
+@pytest.mark.parametrize("spec", [PSI_WINDOW, PHI_WINDOW])
+def test_batched_cutouts_are_cutout_bit_for_bit(spec):
+    """cutouts (all affine maps at once) equals cutout row by row, across piles; a pose
+    off the map is refused with check_pose's message."""
+    from wlplan.models.errors import InputError
+    from wlplan.models.window import cutouts
+
+    piles, poses = [], []
+    for seed in (0, 4, 7):
+        hf = reference_pile(seed)
+        for p in listup(hf, region=None):
+            piles.append(hf)
+            poses.append(p)
+    poses = np.array(poses)
+    want = np.stack([cutout(h, p, spec) for h, p in zip(piles, poses, strict=True)])
+    got = cutouts(piles, poses, spec)
+    assert got.dtype == np.float32 and np.array_equal(got, want)
+    assert cutouts([], np.zeros((0, 3)), spec).shape == (0, spec.n, spec.n)
+    with pytest.raises(InputError, match="off the map"):
+        cutouts(piles[:2], np.array([poses[0], [1e3, 0.0, 0.0]]), spec)
