@@ -82,12 +82,12 @@ json.dump(out, sys.stdout)
 # them up under; a part nested in another is indented
 PARTS = [
     ("wlplan.models.networks", "Phi.delta", "phi (network)"),
-    ("wlplan.models.networks", "Psi.encode", "psi encoder"),
+    ("wlplan.models.neural", "NeuralWorldModel._encode", "psi encoder"),
     ("wlplan.models.neural", "optimal_action", "psi descent (<= 30 steps)"),
     ("wlplan.models.neural", "_write_back", "write-back + repose correction"),
     ("wlplan.models.neural", "relax", "  of which repose"),
     ("wlplan.workers.evaluation", "listup", "listup"),
-    ("wlplan.models.neural", "cutout", "cutouts"),
+    ("wlplan.models.neural", "cutouts", "cutouts"),
     ("wlplan.models.vturn_table", "VTurnTable.lookup", "V-turn look-up"),
     ("wlplan.models.neural", "balance_removal", "mass balance"),
     ("wlplan.engine.evaluators", "state_hash", "state hashes (SHA-256)"),

@@ -13,6 +13,7 @@ computed once per distinct (pile, pose) and scattered back.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 from pathlib import Path
 
@@ -21,11 +22,11 @@ import torch
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.machine import SOIL_DENSITY
 from wlplan.models.mass_balance import balance_removal
-from wlplan.models.optimal_action import ETA, optimal_action, psi_cost_grad
+from wlplan.models.optimal_action import ETA, optimal_action, psi_split_cost_grad
 from wlplan.models.repose import relax
 from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation
 from wlplan.models.training import CONFIG_FILE, PHI_FILE, PSI_FILE, load_networks
-from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout, footprint, replace
+from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutouts, footprint, replace_heights
 from wlplan.models.world_model import LoadPrediction, check_batch
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights
@@ -40,6 +41,11 @@ class NeuralWorldModel:
         self.phi, self.psi = phi.eval(), psi.eval()
         self.eta = eta
         self._identity = identity
+        # Inference copies in channels-last layout: oneDNN's convolutions on these few
+        # channels run 10-40 % faster in it (docs/benchmarks.md, bench_floor).
+        self._phi = _channels_last(self.phi)
+        self._encoder = _channels_last(self.psi.encoder)
+        self._descent = psi_split_cost_grad(self.psi)
 
     @classmethod
     def load(cls, folder=None, *, eta: float = ETA) -> NeuralWorldModel:
@@ -61,30 +67,48 @@ class NeuralWorldModel:
                    norm: Normalisation = NORMALISATION) -> LoadPrediction:
         piles, poses, _ = check_batch(piles, poses)
         keys, inverse = _distinct(piles, poses)
-        with torch.no_grad():
-            code = self.psi.encode(torch.from_numpy(_windows(piles, poses, keys, PSI_WINDOW)))
-        res = optimal_action(self.psi.head, code, weights=weights, norm=norm, eta=self.eta,
-                             cost_grad=psi_cost_grad(self.psi))
+        prepare, cost_grad = self._descent
+        u = prepare(self._encode(_windows(piles, poses, keys, PSI_WINDOW)))
+        res = optimal_action(self.psi.head, u, weights=weights, norm=norm, eta=self.eta,
+                             cost_grad=cost_grad)
         mtw = res.mtw[inverse]
         return LoadPrediction(res.a_load[inverse], mtw[:, 0], mtw[:, 1], mtw[:, 2])
 
     def predict_loads(self, piles, poses, a_load) -> LoadPrediction:
         piles, poses, a_load = check_batch(piles, poses, a_load)
         keys, inverse = _distinct(piles, poses)
-        h = torch.from_numpy(_windows(piles, poses, keys, PSI_WINDOW))
-        with torch.no_grad():
-            code = self.psi.encode(h)[inverse]
+        code = self._encode(_windows(piles, poses, keys, PSI_WINDOW))[inverse]
+        with torch.inference_mode():
             mtw = self.psi.head(code, torch.from_numpy(a_load).float()).double().numpy()
         return LoadPrediction(a_load, mtw[:, 0], mtw[:, 1], mtw[:, 2])
 
     def expand(self, piles, poses, a_load) -> list[Heightfield]:
         piles, poses, a_load = check_batch(piles, poses, a_load)
-        h = np.stack([cutout(hf, p, PHI_WINDOW) for hf, p in zip(piles, poses, strict=True)])
-        with torch.no_grad():
-            new = self.phi(torch.from_numpy(h), torch.from_numpy(a_load).float())
+        h = cutouts(piles, poses, PHI_WINDOW)
+        with torch.inference_mode():
+            new = self._phi(torch.from_numpy(h), torch.from_numpy(a_load).float())
         removed = self.predict_loads(piles, poses, a_load).mass / SOIL_DENSITY
         new = balance_removal(h, new.clamp_min(0.0).numpy(), removed, cell=PHI_WINDOW.cell)
-        return [_write_back(hf, p, w) for hf, p, w in zip(piles, poses, new, strict=True)]
+        return [_write_back(hf, p, w, b)
+                for hf, p, w, b in zip(piles, poses, new, h, strict=True)]
+
+
+    def _encode(self, windows: np.ndarray) -> torch.Tensor:
+        """ψ's codes [B, code] of windows [B, 36, 36] m (``Psi.encode`` on the fast copy)."""
+        with torch.inference_mode():
+            h = torch.from_numpy(windows)[:, None] / self.psi.cfg.h_scale
+            return self._encoder(h.contiguous(memory_format=torch.channels_last))
+
+
+def _channels_last(module: torch.nn.Module) -> torch.nn.Module:
+    """An inference copy of ``module``: channels-last weights, SiLUs in place (a SiLU
+    follows a convolution or a linear layer whose output nothing else reads; in place
+    it gives the same numbers without a fresh buffer per layer)."""
+    fast = copy.deepcopy(module).to(memory_format=torch.channels_last).eval()
+    for m in fast.modules():
+        if isinstance(m, torch.nn.SiLU):
+            m.inplace = True
+    return fast
 
 
 def _distinct(piles, poses) -> tuple[list[int], np.ndarray]:
@@ -101,16 +125,16 @@ def _distinct(piles, poses) -> tuple[list[int], np.ndarray]:
 
 def _windows(piles, poses, rows, spec) -> np.ndarray:
     """Windows [len(rows), n, n] m at the given batch rows."""
-    return np.stack([cutout(piles[i], poses[i], spec) for i in rows]).astype(np.float32)
+    return cutouts([piles[i] for i in rows], poses[rows], spec)
 
 
-def _write_back(hf: Heightfield, pose, window: np.ndarray) -> Heightfield:
-    """``replace`` the predicted window, then relax its area to the angle of repose."""
-    out = replace(hf, pose, window, PHI_WINDOW)
-    if out is hf:
+def _write_back(hf: Heightfield, pose, window: np.ndarray, before: np.ndarray) -> Heightfield:
+    """``replace`` the predicted window (``before``: the window as cut out), then relax
+    its area to the angle of repose."""
+    z = replace_heights(hf, pose, window, PHI_WINDOW, before=before)
+    if z is None:
         return hf
     iy0, iy1, ix0, ix1 = footprint(hf, pose, PHI_WINDOW, margin=REPOSE_MARGIN)
-    z = np.array(out.z, dtype=np.float32)
     box, _ = relax(z[iy0:iy1, ix0:ix1].astype(np.float64), cell=hf.cell)
     z[iy0:iy1, ix0:ix1] = np.maximum(box, 0.0)
     return hf.with_z(z)

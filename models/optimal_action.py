@@ -107,6 +107,58 @@ def psi_cost_grad(psi):
     return cost_grad
 
 
+def psi_split_cost_grad(psi):
+    """:func:`psi_cost_grad` with the code's share of ψ's first layer computed once.
+
+    Returns ``(prepare, cost_grad)``. ``prepare(code [B, C]) → u [B, H]`` is the first
+    layer's pre-activation without the action's share, ``W[:, :C] code + b``; a row's
+    code is the same at every step of the descent, so only the action's 4 columns
+    enter each step (``u + W[:, C:] (2a − 1)``), and the backward pass stops at those
+    4 columns. Pass ``u`` to :func:`optimal_action` in place of the codes. Equal to
+    :func:`psi_cost_grad` to float32 rounding (the first layer's sum is split in
+    two), not bit for bit; a test bounds the difference.
+    """
+    mods = list(psi.mlp)
+    linears = mods[0::2]
+    if not (all(isinstance(m, nn.Linear) for m in linears)
+            and all(isinstance(m, nn.SiLU) for m in mods[1::2]) and len(mods) % 2 == 1):
+        raise TypeError("psi_split_cost_grad needs ψ's head as Linear, SiLU, …, Linear")
+    silu_backward = torch.ops.aten.silu_backward
+    first, rest, last = linears[0], linears[1:-1], linears[-1]
+    c = first.in_features - 4
+    w_code = first.weight[:, :c].detach().contiguous()  # [H, C]
+    w_a = first.weight[:, c:].detach().contiguous()  # [H, 4]
+    w_last_t = last.weight.detach().t()  # [H, 3]
+    y_mean, y_std = psi.y_mean.detach(), psi.y_std.detach()
+
+    def prepare(code: torch.Tensor) -> torch.Tensor:
+        with torch.inference_mode():
+            return torch.addmm(first.bias.detach(), code.detach(), w_code.t())
+
+    def cost_grad(u, a, weights, norm):
+        with torch.inference_mode():
+            pre = [u + torch.from_numpy(2.0 * a - 1.0).to(u.dtype).mm(w_a.t())]
+            x = F.silu(pre[0])
+            for lin in rest:
+                pre.append(torch.addmm(lin.bias, x, lin.weight.t()))
+                x = F.silu(pre[-1])
+            mtw = torch.addmm(last.bias, x, w_last_t).mul_(y_std).add_(y_mean)
+            c_ = load_cost_torch(mtw, weights=weights, norm=norm)
+            m = mtw[:, 0]
+            r = m.clamp_min(norm.M_min).reciprocal()
+            g_m = (r * r).mul_(-weights[0] * norm.M0)
+            g_m = torch.where(m >= norm.M_min, g_m, torch.scalar_tensor(0.0, dtype=g_m.dtype))
+            g = torch.stack([g_m, torch.full_like(g_m, weights[1] / norm.T0),
+                             torch.full_like(g_m, weights[2] / norm.W0)], 1).mul_(y_std)
+            g = g.mm(last.weight)
+            for lin, z in zip(rest[::-1], pre[:0:-1], strict=True):
+                g = silu_backward(g, z).mm(lin.weight)
+            g = silu_backward(g, pre[0]).mm(w_a).mul_(2.0)
+        return c_.numpy(), mtw.numpy(), g.numpy()
+
+    return prepare, cost_grad
+
+
 def optimal_action(
     head, code: torch.Tensor, *, weights=WEIGHTS, norm: Normalisation = NORMALISATION,
     a0=A_LOAD_INITIAL, eta: float = ETA, max_iter: int = MAX_ITER, patience: int = PATIENCE,

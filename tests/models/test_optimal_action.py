@@ -114,3 +114,35 @@ def test_written_out_gradient_refuses_another_head():
     psi.mlp = torch.nn.Sequential(torch.nn.Linear(68, 3), torch.nn.Tanh(), torch.nn.Linear(3, 3))
     with pytest.raises(TypeError, match="Linear, SiLU"):
         psi_cost_grad(psi)
+
+
+@pytest.mark.parametrize("weights", [(2.0, 1.0, 1.0), (2.0, 1.0, 4.0)])
+def test_split_first_layer_is_the_written_out_gradient_to_rounding(weights):
+    """psi_split_cost_grad (the code's share of ψ's first layer computed once) gives
+    psi_cost_grad's cost, (M, T, W) and gradient to float32 rounding, on and off the
+    mass clamp, and the descent on it the same costs."""
+    from wlplan.models.neural import NeuralWorldModel
+    from wlplan.models.optimal_action import psi_cost_grad, psi_split_cost_grad
+
+    psi = NeuralWorldModel.load().psi
+    prepare, split = psi_split_cost_grad(psi)
+    rng = np.random.default_rng(3)
+    norm = dataclasses.replace(NORM, M_min=3000.0)
+    for b in (1, 64, 200):
+        h = rng.uniform(0.0, 3.0, (b, 36, 36)).astype(np.float32) * rng.uniform(0.0, 1.5, (b, 1, 1))
+        with torch.no_grad():
+            code = psi.encode(torch.from_numpy(h.astype(np.float32)))
+        a = rng.uniform(-0.2, 1.2, (b, 4)).clip(0.0, 1.0).astype(np.float32)
+        for nm in (NORM, norm):
+            want = psi_cost_grad(psi)(code, a, weights, nm)
+            got = split(prepare(code), a, weights, nm)
+            for w, g in zip(want, got, strict=True):
+                assert w.dtype == g.dtype
+                np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-5 * np.abs(w).max())
+    want = optimal_action(psi.head, code, weights=weights, cost_grad=psi_cost_grad(psi))
+    got = optimal_action(psi.head, prepare(code), weights=weights, cost_grad=split)
+    # 30 projected steps can carry a last-bit difference into an action where the cost is
+    # flat (the same happens between batch sizes of the unsplit descent); the cost reached
+    # is what must agree
+    np.testing.assert_allclose(got.cost, want.cost, rtol=1e-5)
+    assert (np.abs(got.a_load - want.a_load) <= 1e-5).mean() >= 0.99
