@@ -19,12 +19,13 @@ def load_model(name: str):
         return OracleWorldModel()
     try:
         import torch
-        from wlplan.models.neural import NeuralWorldModel
+        from wlplan.models.neural import NeuralWorldModel, keep_heap_pages
     except ImportError:
         raise InputError("the neural world model is not installed; use model = 'oracle'") from None
     # Small batched nets run fastest on one thread (0.33 against 2.4+ ms per candidate on
     # a 2-core machine); parallelism comes from one worker process per core instead.
     torch.set_num_threads(1)
+    keep_heap_pages()
     return NeuralWorldModel.load()
 
 

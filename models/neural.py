@@ -100,6 +100,28 @@ class NeuralWorldModel:
             return self._encoder(h.contiguous(memory_format=torch.channels_last))
 
 
+def keep_heap_pages(*, mmap_mb: int = 32, trim_mb: int = 128) -> bool:
+    """Serve the networks' large activations from glibc's heap instead of fresh mmaps.
+
+    φ's 52×52 activations are ~5 MB per layer at 64 states, above glibc's mmap
+    threshold, so each call maps fresh pages and faults every one of them in (≈ 3,000
+    faults per φ call, ≈ 15 % of its time); and with the default trim threshold the
+    heap's free top goes back to the OS after each call. Raising both keeps up to
+    ``trim_mb`` of freed heap for the next call (a worker still hands it back once a
+    second, ``workers.actor``). Process-wide: called once at start-up by whatever runs
+    the networks. Returns whether the allocator took the settings (glibc only).
+    """
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's mallopt parameters
+        return bool(libc.mallopt(m_mmap_threshold, mmap_mb << 20)
+                    and libc.mallopt(m_trim_threshold, trim_mb << 20))
+    except (OSError, AttributeError):
+        return False
+
+
 def _channels_last(module: torch.nn.Module) -> torch.nn.Module:
     """An inference copy of ``module``: channels-last weights, SiLUs in place (a SiLU
     follows a convolution or a linear layer whose output nothing else reads; in place

@@ -108,15 +108,18 @@ def psi_cost_grad(psi):
 
 
 def psi_split_cost_grad(psi):
-    """:func:`psi_cost_grad` with the code's share of ψ's first layer computed once.
+    """:func:`psi_cost_grad` with what does not change between steps computed once.
 
-    Returns ``(prepare, cost_grad)``. ``prepare(code [B, C]) → u [B, H]`` is the first
-    layer's pre-activation without the action's share, ``W[:, :C] code + b``; a row's
-    code is the same at every step of the descent, so only the action's 4 columns
-    enter each step (``u + W[:, C:] (2a − 1)``), and the backward pass stops at those
-    4 columns. Pass ``u`` to :func:`optimal_action` in place of the codes. Equal to
-    :func:`psi_cost_grad` to float32 rounding (the first layer's sum is split in
-    two), not bit for bit; a test bounds the difference.
+    Returns ``(prepare, cost_grad)``. ``prepare(code [B, C]) → u [B, H]`` is ψ's first
+    layer without the action's share: ``W[:, :C] code + b − W[:, C:] 1`` (the action
+    enters as ``2a − 1``). A row's code is the same at every step of the descent, so
+    a step multiplies only the action's 4 columns (``u + 2 W[:, C:] a``), and the
+    backward pass stops at them. The output scale (``y_std``, ``y_mean``) is folded
+    into the last layer, and the objective's gradient in T and W is a constant row:
+    about half the operations of :func:`psi_cost_grad`'s step. Pass ``u`` to
+    :func:`optimal_action` in place of the codes. Equal to :func:`psi_cost_grad` to
+    float32 rounding (sums are split and regrouped), not bit for bit; a test bounds
+    the difference.
     """
     mods = list(psi.mlp)
     linears = mods[0::2]
@@ -124,37 +127,39 @@ def psi_split_cost_grad(psi):
             and all(isinstance(m, nn.SiLU) for m in mods[1::2]) and len(mods) % 2 == 1):
         raise TypeError("psi_split_cost_grad needs ψ's head as Linear, SiLU, …, Linear")
     silu_backward = torch.ops.aten.silu_backward
-    first, rest, last = linears[0], linears[1:-1], linears[-1]
-    c = first.in_features - 4
-    w_code = first.weight[:, :c].detach().contiguous()  # [H, C]
-    w_a = first.weight[:, c:].detach().contiguous()  # [H, 4]
-    w_last_t = last.weight.detach().t()  # [H, 3]
-    y_mean, y_std = psi.y_mean.detach(), psi.y_std.detach()
+    with torch.inference_mode():
+        first, last = linears[0], linears[-1]
+        c = first.in_features - 4
+        w_code_t = first.weight[:, :c].t()  # [C, H]
+        w_a = first.weight[:, c:]  # [H, 4]
+        b0 = first.bias - w_a.sum(1)  # [H]
+        w_a2, w_a2_t = 2.0 * w_a, (2.0 * w_a).t().contiguous()
+        rest = [(lin.weight, lin.weight.t(), lin.bias) for lin in linears[1:-1]]
+        v = last.weight * psi.y_std[:, None]  # [3, H]: ∂(M, T, W)/∂ last hidden layer
+        v_t, b_last = v.t().contiguous(), last.bias * psi.y_std + psi.y_mean
 
     def prepare(code: torch.Tensor) -> torch.Tensor:
         with torch.inference_mode():
-            return torch.addmm(first.bias.detach(), code.detach(), w_code.t())
+            return torch.addmm(b0, code, w_code_t)
 
     def cost_grad(u, a, weights, norm):
+        k0, k1, k2 = weights[0] * norm.M0, weights[1] / norm.T0, weights[2] / norm.W0
         with torch.inference_mode():
-            pre = [u + torch.from_numpy(2.0 * a - 1.0).to(u.dtype).mm(w_a.t())]
+            pre = [torch.addmm(u, torch.from_numpy(a).to(u.dtype), w_a2_t)]
             x = F.silu(pre[0])
-            for lin in rest:
-                pre.append(torch.addmm(lin.bias, x, lin.weight.t()))
+            for _, w_t, b in rest:
+                pre.append(torch.addmm(b, x, w_t))
                 x = F.silu(pre[-1])
-            mtw = torch.addmm(last.bias, x, w_last_t).mul_(y_std).add_(y_mean)
-            c_ = load_cost_torch(mtw, weights=weights, norm=norm)
+            mtw = torch.addmm(b_last, x, v_t).numpy()  # [B, 3] M kg, T s, W J
             m = mtw[:, 0]
-            r = m.clamp_min(norm.M_min).reciprocal()
-            g_m = (r * r).mul_(-weights[0] * norm.M0)
-            g_m = torch.where(m >= norm.M_min, g_m, torch.scalar_tensor(0.0, dtype=g_m.dtype))
-            g = torch.stack([g_m, torch.full_like(g_m, weights[1] / norm.T0),
-                             torch.full_like(g_m, weights[2] / norm.W0)], 1).mul_(y_std)
-            g = g.mm(last.weight)
-            for lin, z in zip(rest[::-1], pre[:0:-1], strict=True):
-                g = silu_backward(g, z).mm(lin.weight)
-            g = silu_backward(g, pre[0]).mm(w_a).mul_(2.0)
-        return c_.numpy(), mtw.numpy(), g.numpy()
+            mc = np.maximum(m, mtw.dtype.type(norm.M_min))
+            cost = k0 / mc + k1 * mtw[:, 1] + k2 * mtw[:, 2]
+            g_m = np.where(m >= norm.M_min, -k0 / (mc * mc), 0.0).astype(mtw.dtype)
+            g = torch.addmm(k1 * v[1] + k2 * v[2], torch.from_numpy(g_m)[:, None], v[:1])
+            for (w, _, _), z in zip(rest[::-1], pre[:0:-1], strict=True):
+                g = silu_backward(g, z).mm(w)
+            g = silu_backward(g, pre[0]).mm(w_a2)
+        return cost.astype(mtw.dtype), mtw, g.numpy()
 
     return prepare, cost_grad
 

@@ -77,7 +77,10 @@ class EvaluationWorker:
         # model brings torch with it (unpickled before this runs); a model without it (the
         # simulator oracle) does not pay ~2 s for importing torch.
         if "torch" in sys.modules:
+            from wlplan.models.neural import keep_heap_pages
+
             sys.modules["torch"].set_num_threads(1)
+            keep_heap_pages()
         self.model, self.vturn = model, vturn
         self.calls = 0
         self.rows = 0
