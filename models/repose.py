@@ -66,7 +66,7 @@ def relax(
         return z, 0
     tan = math.tan(math.radians(angle_deg))
     mobile = np.ones(z.shape, dtype=np.uint8)
-    return z, int(_relax_compiled(z, mobile, cell, tan, tan, tol, omega, max_sweeps))
+    return z, int(_relax_compiled(z, mobile, cell, tan, tan, tol, omega, max_sweeps, False))
 
 
 def settle(
@@ -100,7 +100,7 @@ def settle(
     if _relax_compiled is None:
         n = _relax_numpy_kernel(z, m, cell, t_stat, t_dyn, tol, omega, max_sweeps)
     else:
-        n = int(_relax_compiled(z, m, cell, t_stat, t_dyn, tol, omega, max_sweeps))
+        n = int(_relax_compiled(z, m, cell, t_stat, t_dyn, tol, omega, max_sweeps, True))
     return z, m.astype(bool), n
 
 
@@ -192,7 +192,9 @@ def _compile():
         return None
 
     @numba.njit(cache=True)
-    def kernel(z, mobile, cell, t_stat, t_dyn, tol, omega, max_sweeps):  # pragma: no cover
+    def kernel(z, mobile, cell, t_stat, t_dyn, tol, omega, max_sweeps, track):  # pragma: no cover
+        # track False (relax, one angle): which cells move changes no threshold, so
+        # ``mobile`` is neither read nor written (a third of a pair visit's memory traffic)
         ny, nx = z.shape
         half = 0.5 * omega
         # Active box [y0, y1) × [x0, x1), shrunk to the collapsing front after each
@@ -216,15 +218,16 @@ def _compile():
                     for i in range(i0, i1, istep):
                         for j in range(j0, j1, jstep):
                             diff = z[i, j] - z[i + di, j + dj]
-                            moving = mobile[i, j] != 0 or mobile[i + di, j + dj] != 0
+                            moving = track and (mobile[i, j] != 0 or mobile[i + di, j + dj] != 0)
                             e = abs(diff) - (t_dyn if moving else t_stat) * scale
                             if e > 0.0:
                                 worst = max(worst, e)
                                 f = math.copysign(e * half, diff)
                                 z[i, j] -= f
                                 z[i + di, j + dj] += f
-                                mobile[i, j] = 1
-                                mobile[i + di, j + dj] = 1
+                                if track:
+                                    mobile[i, j] = 1
+                                    mobile[i + di, j + dj] = 1
                                 r0 = min(r0, i)
                                 r1 = max(r1, i + di)
                                 c0 = min(c0, min(j, j + dj))
