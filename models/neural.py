@@ -47,6 +47,14 @@ class NeuralWorldModel:
         self._encoder = _channels_last(self.psi.encoder)
         self._descent = psi_split_cost_grad(self.psi)
 
+    def __getstate__(self) -> dict:
+        # the networks travel (to Ray workers, say); the inference copies and the descent's
+        # closures are rebuilt from them on arrival
+        return {"phi": self.phi, "psi": self.psi, "identity": self._identity, "eta": self.eta}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["phi"], state["psi"], identity=state["identity"], eta=state["eta"])
+
     @classmethod
     def load(cls, folder=None, *, eta: float = ETA) -> NeuralWorldModel:
         """The model in ``folder`` (default: the shipped ``models/weights``)."""

@@ -31,6 +31,20 @@ def test_shipped_model_is_a_world_model(model):
     assert model.identity.startswith("neural-")
 
 
+def test_model_travels_by_pickle_and_plans_alike(model, pile):
+    """Ray sends the model to its workers pickled: the networks go, the inference copies
+    are rebuilt on arrival, and the copy plans and expands bit for bit as the original."""
+    import pickle
+
+    poses = listup(pile)[:4]
+    copy = pickle.loads(pickle.dumps(model))
+    assert copy.identity == model.identity
+    a, b = model.plan_loads([pile] * 4, poses), copy.plan_loads([pile] * 4, poses)
+    assert np.array_equal(a.a_load, b.a_load) and np.array_equal(a.mass, b.mass)
+    (x,), (y,) = (m.expand([pile], poses[:1], a.a_load[:1]) for m in (model, copy))
+    assert np.array_equal(x.z, y.z)
+
+
 def test_plan_loads_batched_equals_one_at_a_time(model, pile):
     poses = listup(pile)[:5]
     batch = model.plan_loads([pile] * len(poses), poses)
