@@ -23,7 +23,11 @@
 3. For each ``--job`` (a ``job.json`` that ``wlplan run`` wrote): the workers'
    busy seconds. They count only evaluation and expansion calls, so the busiest
    worker's is what the job graph would take with a driver and a Ray that cost
-   nothing: a floor no scheduling change can go below on that machine.
+   nothing: a floor no scheduling change can go below on that machine. And the
+   job's ideal: its computed predictions (``computed_this_run``) × section 1's ms
+   per computed prediction / its workers, with the job graph's ratio to it (the
+   engine-speed issue's study goal: ≤ 1.3). Both figures must come from one
+   machine and day; the line says when the job.json names another machine.
 
 ``--json PATH`` writes section 1's figures (ms per computed prediction, the
 machine, the date): the in-process figure ``wlplan report`` compares a job's
@@ -150,8 +154,11 @@ def _first_decision_agrees(hf, model, table, args, first) -> bool:
             and np.allclose(c.a_load[dec.index], first.a_load, rtol=0, atol=1e-5))
 
 
-def _job_floor(path: Path) -> str:
-    from wlplan.engine.records import JobSummary
+def _job_floor(path: Path, ms: float) -> str:
+    """A job's floors: its workers' busy seconds, and its job graph against the ideal of
+    its computed predictions at ``ms`` (this run's in-process figure) split evenly over
+    its workers."""
+    from wlplan.engine.records import JobSummary, Machine
 
     s = JobSummary.from_json(json.loads(path.read_text()), path)
     busy = [w.busy_s for w in s.workers]
@@ -160,10 +167,17 @@ def _job_floor(path: Path) -> str:
         return f"{path}: no workers recorded (an in-process or fully reused run)"
     comp = s.computed_this_run.predictions if s.computed_this_run else 0
     per = sum(busy) / comp * 1e3 if comp else float("nan")
+    ideal = comp * ms / 1e3 / len(busy)
+    here = Machine.here()
+    same = (s.machine.cpu, s.machine.cores) == (here.cpu, here.cores)
     return (f"{path}: job graph {graph:.1f} s, {len(busy)} worker(s) busy "
             f"{', '.join(f'{b:.1f}' for b in busy)} s ({sum(busy) / len(busy) / graph:.0%} of "
             f"the graph); floor (busiest worker, no overhead) {max(busy):.1f} s; "
-            f"{per:.3f} core-ms per computed prediction")
+            f"{per:.3f} core-ms per computed prediction\n    ideal = {comp} computed x "
+            f"{ms:.3f} ms / {len(busy)} workers = {ideal:.1f} s; job graph / ideal = "
+            f"{graph / ideal:.2f} (goal <= 1.3)"
+            + ("" if same else f" [the job ran on {s.machine.cpu}, {s.machine.cores} cores: "
+                               "compare figures of one machine and day]"))
 
 
 def run_timer(spec: dict, *, pythonpath: str | None = None) -> dict:
@@ -292,7 +306,7 @@ def main(argv=None) -> int:
         }, indent=1))
     ok = _profile(model, args) and ok
     for path in args.job:
-        print(_job_floor(path))
+        print(_job_floor(path, ms))
     return 0 if ok else 1
 
 

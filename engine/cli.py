@@ -106,6 +106,17 @@ def main(argv: list[str] | None = None) -> int:
             import signal
 
             signal.signal(signal.SIGTERM, previous)
+        if argv is None:
+            _stop_ray()
+
+
+def _stop_ray() -> None:
+    """Shut the embedded Ray down now, as the command line's last step: Ray's own exit
+    hook does the same after half a second's pause for log lines that ``log_to_driver=
+    False`` never prints. (``main([...])`` inside another program leaves Ray up.)"""
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        ray.shutdown()
 
 
 class _Terminated(KeyboardInterrupt):

@@ -309,3 +309,6 @@ class JobSummary(_Record):
     # The runs whose results OUT still holds, oldest first (engine.summary)
     previous_runs: tuple[JobSummary, ...] = option(default=(), omit=True)
     failed: dict[str, str] = option(default_factory=dict, omit=True)  # label -> why
+    # Where the end to end went, seconds (engine.runner.PHASES): start-up, Ray, workers,
+    # job graph, execution, plots, writes
+    phases: dict[str, float] = option(default_factory=dict, omit=True)

@@ -78,11 +78,13 @@ def check_job_outputs(out: Path, labels, *, own_cache: bool) -> None:
         check_search_outputs(out / label)
 
 
-def save_search(folder: Path, rec, hf, result, executed, settings, *, plots: bool) -> None:
+def save_search(folder: Path, rec, hf, result, executed, settings, *, plots: bool,
+                timings: dict | None = None) -> None:
     """Write one finished search into ``folder``: ``rec`` (its SearchRecord) last, after
-    its heightfields (if ``settings.save_piles``) and, with ``plots``, its PNGs."""
+    its heightfields (if ``settings.save_piles``) and, with ``plots``, its PNGs.
+    ``timings``, if given, gains the seconds spent drawing under ``plots_s``."""
     if plots:  # with plots, the heightfields are always kept
-        write_search_outputs(folder, rec, hf, result, executed, settings)
+        write_search_outputs(folder, rec, hf, result, executed, settings, timings=timings)
         return
     if settings.save_piles:
         write_heightfields(folder / "piles.zarr",
@@ -106,7 +108,8 @@ def check_search_outputs(out: Path) -> None:
         raise InputError(f"{piles} exists and is not a folder (a Zarr store)")
 
 
-def write_search_outputs(out: Path, rec, hf, result, executed, settings) -> None:
+def write_search_outputs(out: Path, rec, hf, result, executed, settings, *,
+                         timings: dict | None = None) -> None:
     """results.json (``rec``, a SearchRecord), per-cycle heightfields (Zarr) and the
     three plots of one search.
 
@@ -132,12 +135,15 @@ def write_search_outputs(out: Path, rec, hf, result, executed, settings) -> None
                            hf.origin, hf.cell)
         after = min(5, len(executed))
         pile_png, cycles_png, sequence_png = (new / name for name in PLOT_FILES)
+        t0 = time.perf_counter()
         plot_pile(states[after], pile_png, region=settings.region,
                   receiver=settings.receiver,
                   title=f"{rec.pile} after {after} loadings ({rec.strategy}, executed)")
         plot_subtasks(rec, cycles_png)
         plot_dig_sequence(hf, rec, sequence_png, region=settings.region,
                           receiver=settings.receiver)
+        if timings is not None:
+            timings["plots_s"] = timings.get("plots_s", 0.0) + time.perf_counter() - t0
         _move_in(new, old, out, ("piles.zarr", *PLOT_FILES),
                  lambda: write_json(out / "results.json", rec.to_json()))
     finally:

@@ -69,6 +69,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     # A store given with --cache is opened (and refused if damaged or not a cache) before
     # anything is started or written; the default one lives in OUT, made below.
     cache = StateCache(cache_path) if cache_path is not None else None
+    phases = {"prepare_s": time.perf_counter() - t_start}
     if workers == 0:
         backend, pool = LocalBackend(model, vturn), None
     else:  # before anything is written: an unreachable cluster leaves no trace
@@ -76,15 +77,23 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
 
         pool = WorkerPool(model, vturn, workers=workers, address=address)
         backend = RayBackend(pool, state_hash)
+        phases.update(pool.startup)
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "job.toml", job_file_text(job))  # the folder alone reruns the job
     cache = cache if cache is not None else StateCache(out / "cache.zarr")
-    run = _JobRun(job, out, piles, model, vturn, keys, reused, t_start)
+    run = _JobRun(job, out, piles, model, vturn, keys, reused, t_start, phases)
     try:
         return run.drive(backend, pool, cache, progress=progress)
     finally:
         if pool is not None:
             pool.shutdown()
+
+
+# The parts of a run, in order (job.json "phases", seconds): validating and loading the
+# piles, model and V-turn table; starting (or joining) Ray; until every worker is ready;
+# the job graph; replaying the plans in the simulator; drawing; writing results.
+PHASES = ("prepare_s", "ray_start_s", "workers_ready_s", "job_graph_s", "execution_s",
+          "plots_s", "writes_s")
 
 
 @dataclass
@@ -99,6 +108,7 @@ class _JobRun:
     keys: dict[str, str]  # label -> search key
     reused: dict[str, SearchRecord]  # label -> finished record read back
     t_start: float  # perf_counter when the run began
+    phases: dict[str, float]  # seconds per part of the run (PHASES), filled as it goes
 
     def drive(self, backend, pool, cache, *, progress: bool) -> dict[str, SearchRecord]:
         """Every search not reused, as one job graph; then each executed and written."""
@@ -118,6 +128,7 @@ class _JobRun:
                                          lambda n: bar.update(1)) for s in todo}
                 done = coord.run(gens) if gens else {}
             wall = time.perf_counter() - t0
+            self.phases["job_graph_s"] = wall
             for spec in job.searches:
                 if spec.label in reused:
                     records[spec.label] = reused[spec.label]
@@ -135,7 +146,7 @@ class _JobRun:
                                fresh=[records[s.label] for s in todo if s.label in records],
                                reused=len(reused), coord=coord, cache=cache,
                                workers=[] if pool is None else pool.info(), wall_s=wall,
-                               t_start=self.t_start)
+                               t_start=self.t_start, phases=self._phases())
         if coord.failed:
             first, why = next(iter(coord.failed.items()))
             raise InputError(f"{len(coord.failed)} of {len(job.searches)} search(es) stopped, "
@@ -144,13 +155,22 @@ class _JobRun:
                              "corrected job reuses them")
         return records
 
+    def _phases(self) -> dict[str, float]:
+        """PHASES in order, rounded to ms; the writes are what saving took besides plots."""
+        p = dict(self.phases)
+        p["writes_s"] = p.pop("saving_s", 0.0) - p.get("plots_s", 0.0)
+        return {k: round(p[k], 3) for k in PHASES if k in p}
+
     def _finish(self, spec, result, counters, wall: float) -> SearchRecord:
         """Execute a planned search (a closed-loop one executed as it went) and write it."""
         hf = self.piles[spec.pile]
+        t0 = time.perf_counter()
         if spec.closed_loop:
             result, executed = result
         else:
             executed = replay(hf, result.cycles, self.vturn)
+        t1 = time.perf_counter()
+        self._add("execution_s", t1 - t0)
         # the search key lets a rerun reuse this result (run_job, reuse=True); the searches
         # share one job graph, so the wall-clock is the job's
         rec = search_record(settings=spec, plan=result, executed=executed,
@@ -158,8 +178,12 @@ class _JobRun:
                             world_model=self.model.identity, label=spec.label,
                             search_key=self.keys[spec.label], wall_clock_s_job=wall)
         save_search(self.out / spec.label, rec, hf, result, executed, spec,
-                    plots=self.job.plots)
+                    plots=self.job.plots, timings=self.phases)
+        self._add("saving_s", time.perf_counter() - t1)
         return rec
+
+    def _add(self, key: str, seconds: float) -> None:
+        self.phases[key] = self.phases.get(key, 0.0) + seconds
 
 
 def _search(spec, hf, vturn, on_cycle):

@@ -22,7 +22,8 @@ log = logging.getLogger(__name__)
 
 
 def write_finished(out: Path, *, job: str, records: dict, fresh: list, reused: int, coord,
-                   cache, workers: list[dict], wall_s: float, t_start: float) -> None:
+                   cache, workers: list[dict], wall_s: float, t_start: float,
+                   phases: dict[str, float] | None = None) -> None:
     """job.json for a run that got to its end: ``records`` ({label: SearchRecord}) of all
     its searches, ``fresh`` the ones it computed, ``reused`` how many it read back."""
     summary = JobSummary(
@@ -34,7 +35,7 @@ def write_finished(out: Path, *, job: str, records: dict, fresh: list, reused: i
         total_wall_clock_s=time.perf_counter() - t_start,
         previous_runs=earlier_runs(out / "job.json", reused=bool(reused),
                                    written={r.label for r in fresh}),
-        failed=dict(coord.failed))
+        failed=dict(coord.failed), phases=dict(phases or {}))
     write_json(out / "job.json", summary.to_json())
 
 

@@ -229,8 +229,12 @@ class WorkerPool:
     """
 
     def __init__(self, model, vturn, *, workers: int | None = None, address: str | None = None):
+        t0 = time.perf_counter()
         init_ray(address=address, workers=workers)
         import ray
+
+        # seconds to start (or join) Ray, and from there until every actor is ready
+        self.startup = {"ray_start_s": time.perf_counter() - t0, "workers_ready_s": 0.0}
 
         if address is None:
             cpus = int(ray.cluster_resources().get("CPU", 1))
@@ -261,6 +265,7 @@ class WorkerPool:
         # here, so the job's wall-clock measures planning, not start-up, and a worker that
         # cannot start fails the job before anything is written.
         ray.get([a.info.remote() for a in self.actors])
+        self.startup["workers_ready_s"] = time.perf_counter() - t0 - self.startup["ray_start_s"]
 
     def _start(self, index: int):
         from wlplan.workers.actor import EvaluationWorker

@@ -8,7 +8,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
     """--quick profiles a tiny search; its check compares with the serial evaluator, and a
-    job.json's floor line reports the busiest worker's busy seconds."""
+    job.json's floor line reports the busiest worker's busy seconds and the job graph
+    against the ideal of its computed predictions at this run's in-process figure."""
     from wlplan.engine.cache import CacheStats
     from wlplan.engine.records import Computed, JobSummary, Machine, Worker
 
@@ -26,3 +27,7 @@ def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
     assert "floor (busiest worker, no overhead) 8.0 s" in r.stdout
     assert "14.000 core-ms per computed prediction" in r.stdout
     assert "70% of the graph" in r.stdout
+    # the ideal: 1000 computed predictions x this run's in-process ms / 2 workers
+    ms = float(r.stdout.split("ideal = 1000 computed x ")[1].split(" ms")[0])
+    ideal = 1000 * ms / 1e3 / 2
+    assert f"job graph / ideal = {10.0 / ideal:.2f}" in r.stdout

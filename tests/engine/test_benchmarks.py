@@ -33,6 +33,19 @@ def test_engine_benchmark():
     assert "check: every engine plan equals the serial plan" in r.stdout
 
 
+@pytest.mark.slow
+def test_demo_benchmark_prints_the_split():
+    """bench_demo runs `wlplan demo` as users do and splits its end to end with the run's
+    job.json (phases): the parts it names are there and its check passes."""
+    r = bench("bench_demo.py", "--quick", "--model", "oracle", "--workers", "0")
+    assert r.returncode == 0, r.stdout + r.stderr
+    for part in ("Python start-up and imports", "piles, world model, V-turn table", "job graph",
+                 "execution (simulator)", "plots", "writes", "Ray's shutdown, the table, exit"):
+        assert part in r.stdout
+    assert r.stdout.startswith("machine: ")
+    assert "check: all 4 searches finished with results.json and plots" in r.stdout
+
+
 def test_action_headroom_example(tmp_path):
     """The ceiling script of docs/world-model.md runs and reports shares in [0, 1]."""
     import json

@@ -80,7 +80,12 @@ def test_demo_runs_the_reference_scenario_as_one_job(tmp_path):
         assert strategy in r.stdout
     recs = sorted((tmp_path / "demo").glob("seed-0/N1/*/results.json"))
     assert len(recs) == 4
-    assert (tmp_path / "demo" / "job.json").exists()
+    import json
+
+    # where the end to end went (bench_demo.py prints it): in-process, no Ray parts
+    phases = json.loads((tmp_path / "demo" / "job.json").read_text())["phases"]
+    assert list(phases) == ["prepare_s", "job_graph_s", "execution_s", "plots_s", "writes_s"]
+    assert all(v >= 0 for v in phases.values())
     # the rerun in a process of its own, as users run it (the command's smoke test)
     again = wlplan_process("demo", "--out", str(tmp_path / "demo"), "--cycles", "1", "--model",
                            "oracle", "--workers", "0")

@@ -1,0 +1,87 @@
+"""``wlplan demo`` into a fresh folder: end to end against its own job graph, and the split.
+
+    python benchmarks/bench_demo.py [--workers K] [--model neural|oracle] [--cycles N]
+    python benchmarks/bench_demo.py --quick        # a smoke test (N = 1)
+
+Runs the README's first command as users run it (a subprocess, into an empty
+folder, so nothing is reused) and prints where its end to end went: Python start-up
+and imports (until ``run_job`` starts), validating and loading (piles, world
+model, V-turn table), starting Ray, until every worker is ready, the job graph,
+replaying the plans in the simulator, drawing the plots, writing the results, the
+rest of ``run_job`` (job.json) and what follows it (shutting Ray down, printing
+the table, the interpreter's exit). The parts in between come
+from the run's ``job.json`` (``phases``, ``engine.runner``). The
+check (exit 1 if it fails): every search of the demo finished with its
+results.json and plots, and the parts add up to no more than the end to end. The
+goal (the engine-speed issue), printed, not enforced: end to end ≤ 2× the job graph.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+GOAL = 2.0  # end to end / job graph
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=None, help="as `wlplan demo --workers`")
+    ap.add_argument("--model", default="neural", help="as `wlplan demo --model`")
+    ap.add_argument("--cycles", type=int, default=15, help="horizon N")
+    ap.add_argument("--quick", action="store_true", help="N = 1: a smoke test")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.cycles = 1
+    from wlplan.engine.records import JobSummary, Machine
+    from wlplan.engine.results import PLOT_FILES
+
+    m = Machine.here()
+    print(f"machine: {m.cpu}, {m.cores} cores, {m.memory_gib} GiB, Python {m.python}, "
+          f"{time.strftime('%Y-%m-%d')}")
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "demo"
+        cmd = [sys.executable, "-m", "wlplan.engine.cli", "demo", "--out", str(out),
+               "--cycles", str(args.cycles), "--model", args.model]
+        if args.workers is not None:
+            cmd += ["--workers", str(args.workers)]
+        t0 = time.time()
+        proc = subprocess.run(cmd, capture_output=True, text=True, env=env, check=False)
+        t1 = time.time()
+        end_to_end = t1 - t0
+        if proc.returncode != 0:
+            print(proc.stdout[-2000:] + proc.stderr[-2000:])
+            print("check: `wlplan demo` exits 0: False")
+            return 1
+        job = JobSummary.from_json(json.loads((out / "job.json").read_text()), out / "job.json")
+        written_at = (out / "job.json").stat().st_mtime  # run_job's end, near enough
+        written = all((out / label / name).is_file()
+                      for label in job.searches for name in ("results.json", *PLOT_FILES))
+    parts = {"Python start-up and imports": written_at - job.total_wall_clock_s - t0}
+    names = {"prepare_s": "piles, world model, V-turn table", "ray_start_s": "Ray start",
+             "workers_ready_s": "workers ready", "job_graph_s": "job graph",
+             "execution_s": "execution (simulator)", "plots_s": "plots", "writes_s": "writes"}
+    parts.update({names[k]: v for k, v in job.phases.items() if k in names})
+    parts["the rest of run_job (job.json)"] = end_to_end - sum(parts.values()) - (t1 - written_at)
+    parts["Ray's shutdown, the table, exit"] = t1 - written_at
+    print(f"wlplan demo, N = {args.cycles}, {len(job.workers)} worker(s), model {args.model}: "
+          f"end to end {end_to_end:.2f} s, job graph {job.wall_clock_s:.2f} s "
+          f"(x{end_to_end / job.wall_clock_s:.2f}; goal <= x{GOAL:g}: "
+          f"{end_to_end <= GOAL * job.wall_clock_s})")
+    for name, seconds in parts.items():
+        print(f"    {name:<34} {seconds:6.2f} s {100 * seconds / end_to_end:5.1f} %")
+    ok = written and len(job.searches) == 4 and parts["the rest of run_job (job.json)"] >= 0
+    print(f"check: all 4 searches finished with results.json and plots, and the parts add up "
+          f"to at most the end to end: {ok}")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
