@@ -7,7 +7,9 @@
 1. The ms per computed prediction in one process: one tree search per pile of
    ``--piles`` (in-process, batched evaluator, one torch thread), after a
    warm-up search, timed in a fresh subprocess; the figure is the sum of the
-   searches' wall-clock over the sum of their computed predictions.
+   searches' wall-clock over the sum of their computed predictions (and beside
+   it the same in the process's CPU time, which another load on a shared
+   machine moves less).
    ``--baseline REV`` runs the same protocol with git revision REV (checked out
    into a temporary ``git worktree``, imported ahead of the installed package,
    as ``bench_simulator.py`` does), alternating with this code ``--repeat``
@@ -67,17 +69,17 @@ table = VTurnTable.open_or_build(progress=False)
 def search(seed, horizon):
     ev = BatchedEvaluator(model, table)
     hf = reference_pile(seed)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = run(plan(hf, strategy="tree", depth=min(spec["depth"], horizon), horizon=horizon,
                    settings=Settings()), ev)
-    return time.perf_counter() - t0, ev.counters, res
+    return time.perf_counter() - t0, time.process_time() - c0, ev.counters, res
 search(spec["piles"][0], 2)  # warm-up: Numba's cached kernels, torch's first calls
 out = {"model": model.identity, "piles": []}
 for seed in spec["piles"]:
-    wall, c, res = search(seed, spec["horizon"])
+    wall, cpu, c, res = search(seed, spec["horizon"])
     cycles = [[*map(float, k.pose), *map(float, k.a_load), *map(float, k.load),
                *map(float, k.vturn), float(k.q)] for k in res.cycles]
-    out["piles"].append({"seed": seed, "wall_s": wall, "computed": c.computed,
+    out["piles"].append({"seed": seed, "wall_s": wall, "cpu_s": cpu, "computed": c.computed,
                          "requested": c.requested, "cycles": cycles})
 json.dump(out, sys.stdout)
 '''
@@ -205,10 +207,11 @@ def baseline_path(rev: str, workdir: Path) -> str:
     return str(shim.parent)
 
 
-def ms_per_prediction(run: dict) -> float:
-    """The searches' summed wall-clock over their summed computed predictions, ms."""
+def ms_per_prediction(run: dict, clock: str = "wall_s") -> float:
+    """The searches' summed wall-clock (or ``cpu_s``: the process's CPU time) over their
+    summed computed predictions, ms."""
     piles = run["piles"]
-    return sum(p["wall_s"] for p in piles) / max(sum(p["computed"] for p in piles), 1) * 1e3
+    return sum(p[clock] for p in piles) / max(sum(p["computed"] for p in piles), 1) * 1e3
 
 
 def compare_plans(a: dict, b: dict) -> tuple[bool, str]:
@@ -284,14 +287,17 @@ def main(argv=None) -> int:
     computed = sum(p["computed"] for p in mine["piles"])
     print(f"piles {_spans(args.piles)}, tree d={args.depth}, N={args.horizon}, in-process, one "
           f"core: {sum(p['wall_s'] for p in mine['piles']):.2f} s, {computed} computed "
-          f"predictions, {ms:.3f} ms each (best of {args.repeat})")
+          f"predictions, {ms:.3f} ms each, {ms_per_prediction(mine, 'cpu_s'):.3f} CPU-ms "
+          f"(best of {args.repeat})")
     if base_runs:
         base = min(base_runs, key=ms_per_prediction)
         ratio = ms / ms_per_prediction(base)
         same, how = compare_plans(mine, base)
         bcomp = sum(p["computed"] for p in base["piles"])
+        cpu = ms_per_prediction(mine, "cpu_s") / ms_per_prediction(base, "cpu_s")
         print(f"baseline {args.baseline}: {ms_per_prediction(base):.3f} ms per computed "
-              f"prediction ({bcomp} computed); this / baseline = {ratio:.2f} (goal <= {GOAL})")
+              f"prediction, {ms_per_prediction(base, 'cpu_s'):.3f} CPU-ms ({bcomp} computed); "
+              f"this / baseline = {ratio:.2f} (CPU time {cpu:.2f}; goal <= {GOAL})")
         print(f"check: every plan has the baseline's decisions (poses 1e-6, actions 1e-5; "
               f"{how}): {same}")
         print(f"check: this / baseline <= {GOAL}: {ratio <= GOAL}")
