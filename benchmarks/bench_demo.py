@@ -27,6 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import machine_line
+
 GOAL = 2.0  # end to end / job graph
 
 
@@ -39,12 +41,10 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.quick:
         args.cycles = 1
-    from wlplan.engine.records import JobSummary, Machine
+    from wlplan.engine.records import JobSummary
     from wlplan.engine.results import PLOT_FILES
 
-    m = Machine.here()
-    print(f"machine: {m.cpu}, {m.cores} cores, {m.memory_gib} GiB, Python {m.python}, "
-          f"{time.strftime('%Y-%m-%d')}")
+    print(machine_line())
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"

@@ -5,7 +5,12 @@
 (a) pile 0, tree d = 4, N = 15: the serial evaluator (the paper's way) against
     the engine with 1 and 2 Ray workers, same job, same machine, one run.
 (b) the engine on 10 piles × d ∈ {1, 2, 4, 8}, N = 15, as one job graph, with
-    1 and 2 workers; the serial time estimated from (a)'s per-prediction cost.
+    1 and 2 workers; the serial time estimated from (a)'s per-prediction cost. Its
+    core-ms per computed prediction (the workers' busy seconds, and the job graph
+    × the workers) against the in-process figure of one search (pile 3, d = 4,
+    as bench_floor.py times it) in the same run, and 1 → 2 workers' speed-up of
+    the job graph, each beside the engine-speed issue's goal (printed, not
+    enforced: ≤ ×1.25, ≥ ×1.7).
 Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
@@ -20,11 +25,12 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import tempfile
 import threading
 import time
 from pathlib import Path
+
+from _machine import machine_line
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
@@ -149,7 +155,24 @@ def _engine(job_dict, model, workers: int, out: Path, *, own_ray: bool = True) -
     plans = {label: _plan_of(r.cycles) for label, r in recs.items()}
     return {"wall": wall, "graph": summary["wall_clock_s"], "requested": req, "computed": comp,
             "searches": len(recs), "mem_mb": mem.peak, "mem_split": mem.at_peak,
-            "hit_rate": 1 - comp / max(req, 1), "busy": busy, "plans": plans}
+            "hit_rate": 1 - comp / max(req, 1), "busy": busy, "plans": plans,
+            "busy_all": sum(w["busy_s"] for w in summary["workers"])}
+
+
+def _in_process_ms(model, table, *, pile: int, depth: int, horizon: int) -> float:
+    """ms per computed prediction of one tree search in this process (batched evaluator,
+    one torch thread, after a warm-up run): bench_floor.py's in-process figure."""
+    from wlplan.engine.evaluators import BatchedEvaluator, run
+    from wlplan.engine.search import plan
+    from wlplan.models.pile import reference_pile
+
+    hf = reference_pile(pile)
+    for _ in range(2):  # the first run warms up Numba's kernels and torch
+        ev = BatchedEvaluator(model, table)
+        t0 = time.perf_counter()
+        run(plan(hf, strategy="tree", depth=depth, horizon=horizon), ev)
+        wall = time.perf_counter() - t0
+    return wall / max(ev.counters.computed, 1) * 1e3
 
 
 def main(argv=None) -> int:
@@ -171,8 +194,7 @@ def main(argv=None) -> int:
     horizon, depth = (2, 2) if args.quick else (15, 4)
     piles = [0, 1] if args.quick else list(range(10))
     depths = [1, 2] if args.quick else [1, 2, 4, 8]
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python "
-          f"{platform.python_version()}; world model {model.identity}")
+    print(machine_line(f"world model {model.identity}"))
 
     if args.serial_from:
         t_serial, n_serial = args.serial_from[0], int(args.serial_from[1])
@@ -181,6 +203,7 @@ def main(argv=None) -> int:
     else:
         t_serial, n_serial, serial_plan = _serial(model, table, horizon, depth)
     wrong = []  # correctness: the engine must make the serial search's decisions
+    core_ms = {}  # workers -> (workers' busy, job graph x workers) ms per computed prediction
     plans_a = {}
     per_pred = t_serial / max(n_serial, 1)
     print(f"(a) pile 0, tree d={depth}, N={horizon}")
@@ -206,10 +229,13 @@ def main(argv=None) -> int:
         job_b = {"model": args.model, "horizon": horizon,
                  "sweep": [{"piles": piles, "strategies": ["tree"], "depths": depths}]}
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
-        plans_b = {}
+        plans_b, graphs = {}, {}
         for workers in (1, 2):
             r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}", own_ray=not args.quick)
             plans_b[workers] = r["plans"]
+            graphs[workers] = r["graph"]
+            core_ms[workers] = (r["busy_all"] / max(r["computed"], 1) * 1e3,
+                                r["graph"] * workers / max(r["computed"], 1) * 1e3)
             est = r["requested"] * per_pred
             print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
                   f"{r['graph']:.1f} s)  {r['searches']} "
@@ -219,6 +245,13 @@ def main(argv=None) -> int:
                   f"estimate {est:.0f} s (x{est / r['wall']:.0f})")
             split = sorted(r["mem_split"].items(), key=lambda kv: -kv[1])
             print("        memory at peak, MB: " + ", ".join(f"{k} {v:.0f}" for k, v in split))
+        ms = _in_process_ms(model, table, pile=3 if not args.quick else 0, depth=depth,
+                            horizon=horizon)
+        busy2, graph2 = core_ms[2]
+        print(f"    core-ms per computed prediction, 2 workers: {busy2:.3f} busy, {graph2:.3f} "
+              f"job graph x 2 cores; in-process (pile {3 if not args.quick else 0}, this run) "
+              f"{ms:.3f}: x{busy2 / ms:.2f} busy, x{graph2 / ms:.2f} job graph (goal <= x1.25)")
+        print(f"    1 -> 2 workers: job graph x{graphs[1] / graphs[2]:.2f} (goal >= x1.7)")
         if plans_b[1].keys() != plans_b[2].keys() or not all(
                 _same_plan(plans_b[1][k], plans_b[2][k]) for k in plans_b[1]):
             wrong.append("(b): 1 and 2 workers planned differently")

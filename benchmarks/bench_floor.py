@@ -47,6 +47,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _machine import machine_line
+
 ROOT = Path(__file__).resolve().parents[1]
 GOAL = 0.5  # this / baseline ms per computed prediction (the engine-speed issue)
 
@@ -267,7 +269,7 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(1)
     model = load_model("neural")
-    print(f"machine: {_machine()}; world model {model.identity}")
+    print(machine_line(f"torch 1 thread; world model {model.identity}"))
     spec = {"piles": args.piles, "depth": args.depth, "horizon": args.horizon}
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
@@ -346,14 +348,6 @@ def _profile(model, args) -> bool:
     serial = _first_decision_agrees(hf, model, table, args, result.cycles[0])
     print(f"check: the first decision equals the serial evaluator's: {serial}")
     return serial
-
-
-def _machine() -> str:
-    from wlplan.engine.records import Machine
-
-    m = Machine.here()
-    return (f"{m.cpu}, {m.cores} cores, {m.memory_gib} GiB, Python {m.python} (torch 1 thread), "
-            f"{time.strftime('%Y-%m-%d')}")
 
 
 def _spans(piles: list[int]) -> str:

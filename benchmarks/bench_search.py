@@ -12,9 +12,9 @@ where they do not.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
+
+from _machine import machine_line
 
 
 def main(argv=None) -> int:
@@ -38,8 +38,7 @@ def main(argv=None) -> int:
              if args.model == "oracle" else load_model("neural"))
     table = VTurnTable.open_or_build(progress=False)
     hf = reference_pile(0)
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores (torch 1 thread), Python "
-          f"{platform.python_version()}; world model {model.identity}")
+    print(machine_line(f"torch 1 thread; world model {model.identity}"))
     print(f"{'d':>3} {'serial [s]':>11} {'batched [s]':>12} {'x':>6} {'requested':>10} "
           f"{'computed (batched)':>19} {'same choice':>12}")
     failed = []
@@ -60,10 +59,10 @@ def main(argv=None) -> int:
               f"{cb.computed:>19} {str(same):>12}")
         if not same:
             failed.append(d)
-    if failed:
-        print(f"serial and batched disagree at d = {failed}")
-        return 1
-    return 0
+    print(f"check: serial and batched make the same choice with the same Q values (1e-5) and "
+          f"requests at every d: {not failed}" + (f" (they disagree at d = {failed})"
+                                                   if failed else ""))
+    return 1 if failed else 0
 
 
 if __name__ == "__main__":

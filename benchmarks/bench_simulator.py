@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -27,6 +26,7 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
+from _machine import machine_line
 
 ROOT = Path(__file__).resolve().parents[1]
 # The timing protocol, run by this process and by the baseline's (stdin: the loadings).
@@ -110,8 +110,7 @@ def main(argv=None) -> int:
     ms = rows[:, 0] * 1e3
     ok, checks = _check(rows)
     path = "numpy" if args.numpy else "numba"
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"Python {platform.python_version()}, relaxation path: {path}")
+    print(machine_line(f"relaxation path: {path}"))
     print(f"loadings: {args.loadings} (random listup poses and actions, ten piles)")
     print(f"time per loading [ms]: median {statistics.median(ms):.1f}  p90 "
           f"{np.percentile(ms, 90):.1f}  max {ms.max():.1f}")

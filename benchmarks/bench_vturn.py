@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -33,6 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from _machine import machine_line
 from wlplan.models.vturn import vturn_cost  # noqa: E402
 from wlplan.models.vturn_table import DEFAULT_GRID, TableGrid, VTurnTable, build_table  # noqa: E402
 
@@ -96,8 +95,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-build", action="store_true", help="skip the full-grid build timing")
     args = ap.parse_args(argv)
 
-    print(f"machine: {platform.processor() or platform.machine()}, nproc {os.cpu_count()}, "
-          f"python {platform.python_version()}, {time.strftime('%Y-%m-%d %H:%M %Z')}")
+    print(machine_line())
     n_direct = 3 if args.quick else 20
     print(f"direct model: {bench_direct(n_direct) * 1e3:.1f} ms/pose (mean of {n_direct})")
 

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import statistics
 import time
 
 import numpy as np
+from _machine import machine_line
 
 
 def _candidates(n: int, piles, rng) -> tuple[list, np.ndarray]:
@@ -118,9 +118,8 @@ def main(argv=None) -> int:
     model = NeuralWorldModel.load(args.weights)
     other = NeuralWorldModel.load(_weights_of(args.compare)) if args.compare else None
     piles = [reference_pile(s) for s in range(1 if args.tiny else 4)]
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-          f"torch {torch.__version__}, 1 thread; model {model.identity}"
-          + (f", compared with {other.identity}" if other else ""))
+    print(machine_line(f"torch {torch.__version__}, 1 thread; model {model.identity}"
+                       + (f", compared with {other.identity}" if other else "")))
     rows = _timings([model] + ([other] if other else []), piles, sizes, n1, repeats)
     head = "what                                    candidates   ms/candidate"
     print(head + (f"   {other.identity} ms   ratio" if other else ""))
