@@ -100,7 +100,6 @@ class NeuralWorldModel:
         return [_write_back(hf, p, w, b)
                 for hf, p, w, b in zip(piles, poses, new, h, strict=True)]
 
-
     def _encode(self, windows: np.ndarray) -> torch.Tensor:
         """ψ's codes [B, code] of windows [B, 36, 36] m (``Psi.encode`` on the fast copy)."""
         with torch.inference_mode():
