@@ -31,7 +31,6 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from _machine import machine_line
 from wlplan.models.vturn import vturn_cost  # noqa: E402
 from wlplan.models.vturn_table import DEFAULT_GRID, TableGrid, VTurnTable, build_table  # noqa: E402
 
@@ -94,6 +93,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=3, help="seed of the accuracy check's poses")
     ap.add_argument("--no-build", action="store_true", help="skip the full-grid build timing")
     args = ap.parse_args(argv)
+
+    from _machine import machine_line  # here: examples/ import this module's helpers
 
     print(machine_line())
     n_direct = 3 if args.quick else 20
