@@ -3,6 +3,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -29,5 +31,5 @@ def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
     assert "70% of the graph" in r.stdout
     # the ideal: 1000 computed predictions x this run's in-process ms / 2 workers
     ms = float(r.stdout.split("ideal = 1000 computed x ")[1].split(" ms")[0])
-    ideal = 1000 * ms / 1e3 / 2
-    assert f"job graph / ideal = {10.0 / ideal:.2f}" in r.stdout
+    ratio = float(r.stdout.split("job graph / ideal = ")[1].split()[0])
+    assert ratio == pytest.approx(10.0 / (1000 * ms / 1e3 / 2), rel=5e-3)  # both printed rounded
