@@ -22,7 +22,12 @@ import torch
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.machine import SOIL_DENSITY
 from wlplan.models.mass_balance import balance_removal
-from wlplan.models.optimal_action import ETA, optimal_action, psi_split_cost_grad
+from wlplan.models.optimal_action import (
+    ETA,
+    autograd_cost_grad,
+    optimal_action,
+    psi_split_cost_grad,
+)
 from wlplan.models.repose import relax
 from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation
 from wlplan.models.training import CONFIG_FILE, PHI_FILE, PSI_FILE, load_networks
@@ -45,7 +50,7 @@ class NeuralWorldModel:
         # channels run 10-40 % faster in it (docs/benchmarks.md, bench_floor).
         self._phi = _channels_last(self.phi)
         self._encoder = _channels_last(self.psi.encoder)
-        self._descent = psi_split_cost_grad(self.psi)
+        self._descent = _descent(self.psi)
 
     def __getstate__(self) -> dict:
         # the networks travel (to Ray workers, say); the inference copies and the descent's
@@ -127,6 +132,15 @@ def keep_heap_pages(*, mmap_mb: int = 32, trim_mb: int = 128) -> bool:
                     and libc.mallopt(m_trim_threshold, trim_mb << 20))
     except (OSError, AttributeError):
         return False
+
+
+def _descent(psi) -> tuple:
+    """(prepare, cost_grad) for :func:`optimal_action`: the split, written-out step for a
+    head of Linear and SiLU layers (:func:`psi_split_cost_grad`), else autograd."""
+    try:
+        return psi_split_cost_grad(psi)
+    except TypeError:
+        return (lambda code: code), autograd_cost_grad(psi.head)
 
 
 def _channels_last(module: torch.nn.Module) -> torch.nn.Module:

@@ -123,7 +123,7 @@ def psi_split_cost_grad(psi):
     """
     mods = list(psi.mlp)
     linears = mods[0::2]
-    if not (all(isinstance(m, nn.Linear) for m in linears)
+    if not (all(isinstance(m, nn.Linear) for m in linears) and len(mods) >= 3
             and all(isinstance(m, nn.SiLU) for m in mods[1::2]) and len(mods) % 2 == 1):
         raise TypeError("psi_split_cost_grad needs ψ's head as Linear, SiLU, …, Linear")
     silu_backward = torch.ops.aten.silu_backward

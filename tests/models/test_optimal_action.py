@@ -146,3 +146,26 @@ def test_split_first_layer_is_the_written_out_gradient_to_rounding(weights):
     # is what must agree
     np.testing.assert_allclose(got.cost, want.cost, rtol=1e-5)
     assert (np.abs(got.a_load - want.a_load) <= 1e-5).mean() >= 0.99
+
+
+def test_model_with_a_head_the_split_cannot_take_falls_back_to_autograd():
+    """A ψ head without a hidden layer (one Linear) is not the split's Linear, SiLU, …,
+    Linear: the model's descent is then autograd's, and plans as optimal_action does."""
+    from wlplan.models.listup import listup
+    from wlplan.models.networks import Phi, PsiConfig
+    from wlplan.models.neural import NeuralWorldModel
+    from wlplan.models.optimal_action import psi_split_cost_grad
+    from wlplan.models.pile import reference_pile
+    from wlplan.models.window import cutout
+
+    psi = Psi(PsiConfig(layers=0))
+    with pytest.raises(TypeError, match="Linear, SiLU"):
+        psi_split_cost_grad(psi)
+    model = NeuralWorldModel(Phi(), psi, identity="test")
+    hf = reference_pile(0)
+    poses = listup(hf)[:3]
+    got = model.plan_loads([hf] * 3, poses)
+    with torch.no_grad():
+        code = psi.encode(torch.from_numpy(np.stack([cutout(hf, p) for p in poses])))
+    want = optimal_action(psi.head, code)
+    assert np.array_equal(got.a_load, want.a_load)
