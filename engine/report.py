@@ -560,4 +560,33 @@ def _wall_clock(folder, recs, jobs) -> list[str]:
             f"{wall:.1f} s for {req} "
             f"requested predictions ({comp} computed). At the paper's {PAPER_MS_PER_PREDICTION} "
             f"ms per prediction, serial, the same requests would take {paper:.0f} s "
-            f"({paper / 3600:.1f} h).{reruns}\n" if math.isfinite(wall) else ""]
+            f"({paper / 3600:.1f} h).{reruns}\n" if math.isfinite(wall) else ""] + \
+        _against_ideal(folder, busy)
+
+
+def _against_ideal(folder, busy) -> list[str]:
+    """The job graph against the ideal time of its computed predictions, when the folder
+    holds ``floor.json`` (``benchmarks/bench_floor.py --json DIR/floor.json``: the
+    in-process ms per computed prediction, measured on the same machine and day)."""
+    from wlplan.models.errors import InputError
+
+    path = Path(folder) / "floor.json"
+    if not path.exists():
+        return []
+    try:
+        floor = json.loads(path.read_text())
+        ms = float(floor["ms_per_computed_prediction"])
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"{path}: not bench_floor's --json output ({exc})") from None
+    graph = sum(r.wall_clock_s for r in busy)
+    comp = sum(r.computed_this_run.predictions for r in busy if r.computed_this_run)
+    workers = max((len(r.workers) for r in busy), default=0) or 1  # 0: ran in-process
+    if not (comp and ms > 0):
+        return []
+    ideal = comp * ms / 1e3 / workers
+    same = all(floor.get("machine") == r.machine.to_json() for r in busy)
+    other = "" if same else " (measured on another machine than the job's: not comparable)"
+    return [f"\nJob graph {graph:.1f} s against the ideal of its {comp} computed predictions "
+            f"at {ms:.3f} ms each in one process ({path.name}: bench_floor, "
+            f"{floor.get('date', '?')}) on {workers} cores: {ideal:.1f} s, "
+            f"×{graph / ideal:.2f}{other}.\n"]

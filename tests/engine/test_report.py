@@ -6,6 +6,7 @@ import pytest
 from wlplan.engine.job import parse_job
 from wlplan.engine.report import write_report
 from wlplan.engine.runner import run_job
+from wlplan.models.errors import InputError
 from wlplan.models.world_model import OracleWorldModel
 from wlplan.workers import backends
 
@@ -108,3 +109,30 @@ def test_wall_clock_counts_a_copied_job_folder_once(tmp_path):
     m = re.search(r"sum over the 1 run\(s\) of 1 job\(s\) that computed\): ([0-9.]+) s", text)
     assert m, text
     assert float(m.group(1)) == pytest.approx(wall, abs=0.1)
+
+
+@pytest.mark.usefixtures("unrendered_figures")
+def test_wall_clock_against_the_ideal_from_bench_floors_figure(tmp_path):
+    job = {"model": "oracle", "horizon": 1, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
+    out = tmp_path / "run"
+    run_job(parse_job(job), out, workers=0, model=MODEL, progress=False)
+    summary = json.loads((out / "job.json").read_text())
+    workers = len(summary["workers"]) or 1  # in-process: one core
+    text = write_report(out, tmp_path / "r0").read_text()
+    assert "against the ideal" not in text  # no floor.json: no line
+    floor = {"ms_per_computed_prediction": 0.5, "machine": summary["machine"], "date": "d"}
+    (out / "floor.json").write_text(json.dumps(floor))
+    text = write_report(out, tmp_path / "r1").read_text()
+    comp = summary["computed_this_run"]["predictions"]
+    ideal = comp * 0.5e-3 / workers
+    line = re.search(r"Job graph ([0-9.]+) s against the ideal of its (\d+) computed "
+                     r"predictions at 0\.500 ms each .* on (\d+) cores: ([0-9.]+) s, ×([0-9.]+)\.",
+                     text)
+    assert line and int(line.group(2)) == comp and int(line.group(3)) == workers
+    assert float(line.group(4)) == pytest.approx(ideal, abs=0.05)
+    assert float(line.group(1)) == pytest.approx(summary["wall_clock_s"], abs=0.05)
+    (out / "floor.json").write_text(json.dumps({**floor, "machine": {"cpu": "other"}}))
+    assert "not comparable" in write_report(out, tmp_path / "r2").read_text()
+    (out / "floor.json").write_text("{}")
+    with pytest.raises(InputError, match="floor.json: not bench_floor's --json output"):
+        write_report(out, tmp_path / "r3")
