@@ -43,13 +43,13 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
+from _baseline import baseline_path
 from _machine import machine_line
 
-ROOT = Path(__file__).resolve().parents[1]
 GOAL = 0.5  # this / baseline ms per computed prediction (the engine-speed issue)
 
 # Section 1's protocol, run in a fresh process by this code and by the baseline's
@@ -196,19 +196,6 @@ def run_timer(spec: dict, *, pythonpath: str | None = None) -> dict:
     return json.loads(proc.stdout)
 
 
-def baseline_path(rev: str, workdir: Path) -> str:
-    """A PYTHONPATH under which ``wlplan`` is revision ``rev`` of this repository."""
-    tree = workdir / "tree"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
-                   check=True, capture_output=True)
-    shim = workdir / "shim" / "wlplan"
-    shim.mkdir(parents=True)
-    (shim / "__init__.py").write_text("")
-    for name in ("engine", "workers", "models"):
-        (shim / name).symlink_to(tree / name)
-    return str(shim.parent)
-
-
 def ms_per_prediction(run: dict, clock: str = "wall_s") -> float:
     """The searches' summed wall-clock (or ``cpu_s``: the process's CPU time) over their
     summed computed predictions, ms."""
@@ -272,18 +259,12 @@ def main(argv=None) -> int:
     print(machine_line(f"torch 1 thread; world model {model.identity}"))
     spec = {"piles": args.piles, "depth": args.depth, "horizon": args.horizon}
     ok = True
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            base_path = baseline_path(args.baseline, Path(tmp)) if args.baseline else None
-            runs, base_runs = [], []
-            for _ in range(args.repeat):
-                runs.append(run_timer(spec))
-                if base_path:
-                    base_runs.append(run_timer(spec, pythonpath=base_path))
-        finally:
-            if args.baseline:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
-                                str(Path(tmp) / "tree")], capture_output=True, check=False)
+    with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
+        runs, base_runs = [], []
+        for _ in range(args.repeat):
+            runs.append(run_timer(spec))
+            if base_path:
+                base_runs.append(run_timer(spec, pythonpath=base_path))
     mine = min(runs, key=ms_per_prediction)
     ms = ms_per_prediction(mine)
     computed = sum(p["computed"] for p in mine["piles"])

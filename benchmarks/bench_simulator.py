@@ -22,13 +22,11 @@ import os
 import statistics
 import subprocess
 import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
+from _baseline import baseline_path
 from _machine import machine_line
 
-ROOT = Path(__file__).resolve().parents[1]
 # The timing protocol, run by this process and by the baseline's (stdin: the loadings).
 _TIMER = r"""
 import json, sys, time
@@ -78,19 +76,6 @@ def run_timer(spec: dict, *, pythonpath: str | None = None, numpy_relax: bool = 
     return np.array(json.loads(proc.stdout))
 
 
-def baseline_path(rev: str, workdir: Path) -> str:
-    """A PYTHONPATH under which ``wlplan`` is revision ``rev`` of this repository."""
-    tree = workdir / "tree"
-    subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
-                   check=True, capture_output=True)
-    shim = workdir / "shim" / "wlplan"
-    shim.mkdir(parents=True)
-    (shim / "__init__.py").write_text("")
-    for name in ("engine", "workers", "models"):
-        (shim / name).symlink_to(tree / name)
-    return str(shim.parent)
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--loadings", type=int, default=300)
@@ -117,13 +102,8 @@ def main(argv=None) -> int:
     print(f"mean mass {rows[:, 1].mean() / 1e3:.2f} t")
     print(f"check: soil conserved in every loading and plausible loads ({checks}): {ok}")
     if args.baseline:
-        with tempfile.TemporaryDirectory() as tmp:
-            try:
-                base = run_timer(spec, pythonpath=baseline_path(args.baseline, Path(tmp)),
-                                 numpy_relax=args.numpy)
-            finally:
-                subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force",
-                                str(Path(tmp) / "tree")], capture_output=True, check=False)
+        with baseline_path(args.baseline) as path:
+            base = run_timer(spec, pythonpath=path, numpy_relax=args.numpy)
         ratio = statistics.median(ms) / statistics.median(base[:, 0] * 1e3)
         fast = ratio <= 3.0
         print(f"baseline {args.baseline}: median {statistics.median(base[:, 0]) * 1e3:.1f} ms "
