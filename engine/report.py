@@ -332,9 +332,10 @@ def write_report(folder: Path, out: Path) -> Path:
     if not recs:
         raise InputError(f"no results.json under {folder}")
     jobs = _job_summaries(folder)
+    floor = _read_floor(folder)
     out = Path(out)
     try:
-        md = _build(folder, out, recs, dropped, jobs)
+        md = _build(folder, out, recs, dropped, jobs, floor)
     except InputError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
@@ -352,7 +353,7 @@ def write_report(folder: Path, out: Path) -> Path:
     return path
 
 
-def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
+def _build(folder, out: Path, recs, dropped: int, jobs, floor: dict | None) -> list[str]:
     fig = out / "figures"
     fig.mkdir(parents=True, exist_ok=True)
     horizons = sorted({len(r.cycles) for r in recs}, reverse=True)
@@ -401,7 +402,7 @@ def _build(folder, out: Path, recs, dropped: int, jobs) -> list[str]:
                "![per cycle](figures/predictions_per_cycle.png)\n\n"]
     md += _loops_and_predictions(recs)
     md += _weights(recs)
-    md += _wall_clock(folder, recs, jobs)
+    md += _wall_clock(folder, recs, jobs, floor)
     return md
 
 
@@ -525,7 +526,7 @@ def _run_key(run) -> str:
     return json.dumps(replace(run, previous_runs=()).to_json(), sort_keys=True)
 
 
-def _wall_clock(folder, recs, jobs) -> list[str]:
+def _wall_clock(folder, recs, jobs, floor: dict | None) -> list[str]:
     if not jobs:
         return ["## Wall-clock\n\n",
                 f"No job.json under `{folder}`, so the wall-clock was not recorded.\n"]
@@ -561,23 +562,32 @@ def _wall_clock(folder, recs, jobs) -> list[str]:
             f"requested predictions ({comp} computed). At the paper's {PAPER_MS_PER_PREDICTION} "
             f"ms per prediction, serial, the same requests would take {paper:.0f} s "
             f"({paper / 3600:.1f} h).{reruns}\n" if math.isfinite(wall) else ""] + \
-        _against_ideal(folder, busy)
+        _against_ideal(floor, busy)
 
 
-def _against_ideal(folder, busy) -> list[str]:
-    """The job graph against the ideal time of its computed predictions, when the folder
-    holds ``floor.json`` (``benchmarks/bench_floor.py --json DIR/floor.json``: the
-    in-process ms per computed prediction, measured on the same machine and day)."""
+def _read_floor(folder) -> dict | None:
+    """``folder/floor.json`` (``benchmarks/bench_floor.py --json DIR/floor.json``: the
+    in-process ms per computed prediction, measured on the job's machine and day), or
+    None without one; InputError if it is not bench_floor's output."""
     from wlplan.models.errors import InputError
 
     path = Path(folder) / "floor.json"
     if not path.exists():
-        return []
+        return None
     try:
         floor = json.loads(path.read_text())
-        ms = float(floor["ms_per_computed_prediction"])
+        float(floor["ms_per_computed_prediction"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise InputError(f"{path}: not bench_floor's --json output ({exc})") from None
+    return floor
+
+
+def _against_ideal(floor: dict | None, busy) -> list[str]:
+    """The job graph against the ideal time of its computed predictions at ``floor``'s
+    in-process ms each, split over the run's workers."""
+    if floor is None:
+        return []
+    ms = float(floor["ms_per_computed_prediction"])
     graph = sum(r.wall_clock_s for r in busy)
     comp = sum(r.computed_this_run.predictions for r in busy if r.computed_this_run)
     workers = max((len(r.workers) for r in busy), default=0) or 1  # 0: ran in-process
@@ -587,6 +597,6 @@ def _against_ideal(folder, busy) -> list[str]:
     same = all(floor.get("machine") == r.machine.to_json() for r in busy)
     other = "" if same else " (measured on another machine than the job's: not comparable)"
     return [f"\nJob graph {graph:.1f} s against the ideal of its {comp} computed predictions "
-            f"at {ms:.3f} ms each in one process ({path.name}: bench_floor, "
+            f"at {ms:.3f} ms each in one process (floor.json: bench_floor, "
             f"{floor.get('date', '?')}) on {workers} cores: {ideal:.1f} s, "
             f"×{graph / ideal:.2f}{other}.\n"]

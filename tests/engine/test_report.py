@@ -136,3 +136,4 @@ def test_wall_clock_against_the_ideal_from_bench_floors_figure(tmp_path):
     (out / "floor.json").write_text("{}")
     with pytest.raises(InputError, match="floor.json: not bench_floor's --json output"):
         write_report(out, tmp_path / "r3")
+    assert not (tmp_path / "r3").exists()  # refused before any figure is drawn
