@@ -205,8 +205,9 @@ def test_shipped_table_at_its_nodes_is_the_direct_model():
         direct = [c.t1, c.w1, c.t2, c.w2]
         ijk = np.unravel_index(i, DEFAULT_GRID.shape[:3])  # poses() runs in C order
         stored = [table.t1[ijk], table.w1[ijk], table.t2[(*ijk, k)], table.w2[(*ijk, k)]]
-        # built on another machine, maybe: equal up to float rounding, not bit for bit
-        np.testing.assert_allclose(stored, direct, rtol=1e-9, err_msg=f"node {i}")
+        # built on another machine, maybe: Powell stops at ftol = 1e-9 on the objective,
+        # so rounding can move each component of the optimum by more than that
+        np.testing.assert_allclose(stored, direct, rtol=1e-6, err_msg=f"node {i}")
         got = table.lookup(poses[i:i + 1], m)
         # the leg tables are linear over 1 cm of leg; the direct model's time has 10 ms steps
         np.testing.assert_allclose([v[0] for v in got], direct, rtol=2e-3, err_msg=f"node {i}")
