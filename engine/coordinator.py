@@ -25,7 +25,6 @@ from wlplan.engine.cache import StateCache, eval_key, expand_key, state_hash
 from wlplan.engine.evaluators import Counters
 from wlplan.engine.search import Evaluate, Expand
 from wlplan.models.candidates import Candidates
-from wlplan.models.heightfield import Heightfield
 
 log = logging.getLogger(__name__)
 
@@ -257,10 +256,10 @@ class Coordinator:
         if sent is None:
             return
         owners, pending = sent
-        for chunk, zs in zip(owners, self.backend.gather(pending), strict=True):
-            for (k, (parent, _, _, label)), z in zip(chunk, zs, strict=True):
-                child = Heightfield(z, parent.origin, parent.cell)
+        for chunk, kids in zip(owners, self.backend.gather(pending), strict=True):
+            for (k, (_, _, _, label)), kid in zip(chunk, kids, strict=True):
+                child = kid.state
                 out[k] = child
-                self.cache.put_child(k, child)
+                self.cache.put_child(k, child, (kid.r0, kid.c0, kid.box))
                 self._landed(k, child)
                 group[label].counters.expansions_computed += 1

@@ -3,7 +3,9 @@
 A digest feeds its parts to SHA-256 in order: text as UTF-8, arrays as their C-order
 bytes. A *spec* (a JSON-ready dict: a search's settings, a V-turn table's parameters)
 is first written as canonical JSON (sorted keys, strict numbers), so equal specs give
-equal digests whatever order their keys were built in.
+equal digests whatever order their keys were built in. A pile state's content hash
+and the checksum it is stored with live here too, below the workers: a worker that
+makes a child state hashes it where it is made, and the coordinator does not.
 """
 
 from __future__ import annotations
@@ -27,3 +29,58 @@ def digest(*parts) -> str:
 def spec_digest(spec: dict) -> str:
     """:func:`digest` of ``spec`` as canonical JSON; a NaN or inf in it is a ValueError."""
     return digest(json.dumps(spec, sort_keys=True, allow_nan=False, default=str))
+
+
+def state_hash(hf) -> str:
+    """Content hash of a pile state: its heights' bytes, shape, origin and cell size.
+
+    Remembered on the state: a Heightfield's heights are read-only, and the
+    coordinator asks for the same state's hash several times per round.
+    """
+    known = getattr(hf, "__dict__", {}).get("_content_hash")
+    if known is not None:
+        return known
+    return state_digests(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))[0]
+
+
+def state_digests(hf, base) -> tuple[str, str]:
+    """(state hash, entry checksum) of ``hf`` from ``base``, a SHA-256 already fed its
+    heights' bytes.
+
+    Both start with the heights' bytes, so one pass over them serves both (~0.3 ms
+    for a 180 × 320 pile). The checksum equals ``checksum(hf.z)``. A read-only state
+    remembers both (:func:`remember_digests`).
+    """
+    z = hf.z
+    key = base.copy()
+    key.update(repr((z.shape, hf.origin, hf.cell)).encode())
+    out = key.hexdigest(), finish_checksum(base, z)
+    if not z.flags.writeable:
+        remember_digests(hf, out)
+    return out
+
+
+def remember_digests(hf, digests: tuple[str, str]) -> None:
+    """Attach (state hash, entry checksum) to ``hf``, a state with read-only heights whose
+    digests were computed elsewhere (by the worker that made it: the same bytes)."""
+    object.__setattr__(hf, "_content_hash", digests[0])
+    object.__setattr__(hf, "_entry_digest", digests[1])
+
+
+def state_checksum(hf) -> str:
+    """``checksum(hf.z)``, remembered beside the state hash (see :func:`state_digests`)."""
+    known = getattr(hf, "__dict__", {}).get("_entry_digest")
+    if known is not None:
+        return known
+    return state_digests(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))[1]
+
+
+def checksum(data: np.ndarray) -> str:
+    """The checksum an entry is stored with: SHA-256 of its bytes, dtype and shape."""
+    return digest(data, repr((data.dtype.str, data.shape)))
+
+
+def finish_checksum(base, data: np.ndarray) -> str:
+    """:func:`checksum` from ``base``, a SHA-256 already fed ``data``'s bytes (consumed)."""
+    base.update(repr((data.dtype.str, data.shape)).encode())
+    return base.hexdigest()

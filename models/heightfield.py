@@ -32,25 +32,7 @@ class Heightfield:
             raise InputError(f"heightfield must be 2-D [ny, nx], got shape {z.shape}")
         if min(z.shape) < 2:
             raise InputError(f"heightfield must be at least 2x2 cells, got shape {z.shape}")
-        if not np.issubdtype(z.dtype, np.number) or np.issubdtype(z.dtype, np.complexfloating):
-            raise InputError(f"heightfield must hold real numbers, got dtype {z.dtype}")
-        bad = ~np.isfinite(z)
-        if bad.any():
-            iy, ix = np.argwhere(bad)[0]
-            raise InputError(
-                f"heightfield has {int(bad.sum())} non-finite cells (first at iy={iy}, ix={ix})"
-            )
-        if (z < 0).any():
-            iy, ix = np.argwhere(z < 0)[0]
-            raise InputError(
-                f"heightfield has negative heights (min {float(z.min()):.4g} m at iy={iy}, ix={ix})"
-            )
-        if (z > MAX_HEIGHT).any():
-            iy, ix = np.argwhere(z > MAX_HEIGHT)[0]
-            raise InputError(
-                f"heightfield has heights above {MAX_HEIGHT:g} m (max {float(z.max()):.4g} m at "
-                f"iy={iy}, ix={ix}): heights are metres above the ground plane"
-            )
+        _check_heights(z)
         if not (np.isfinite(self.origin[0]) and np.isfinite(self.origin[1])):
             raise InputError(f"heightfield origin must be finite, got {self.origin}")
         if not self.cell > 0:
@@ -85,11 +67,51 @@ class Heightfield:
         """The same grid holding new heights (validated)."""
         return Heightfield(z, self.origin, self.cell)
 
+    def with_box(self, r0: int, c0: int, box: np.ndarray) -> Heightfield:
+        """This state with the cells [r0 : r0 + h, c0 : c0 + w] set to ``box`` [h, w] m.
+
+        Only the box is checked: the rest is this state's, checked already. A worker
+        sends a child as the box a loading changed (``workers.evaluation.diff_patch``),
+        and checking the whole map again per child cost the coordinator ~0.2 ms.
+        """
+        box = np.asarray(box)
+        _check_heights(box)
+        z = self.z.copy()
+        z[r0 : r0 + box.shape[0], c0 : c0 + box.shape[1]] = box
+        z.flags.writeable = False
+        out = object.__new__(Heightfield)
+        for name, value in (("z", z), ("origin", self.origin), ("cell", self.cell)):
+            object.__setattr__(out, name, value)
+        return out
+
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """World x [nx] and y [ny] of the cell centres, metres."""
         ny, nx = self.z.shape
         x = self.origin[0] + self.cell * np.arange(nx)
         return x, self.origin[1] + self.cell * np.arange(ny)
+
+
+def _check_heights(z: np.ndarray) -> None:
+    """Heights [m] that a state may hold: real, finite, in [0, MAX_HEIGHT]."""
+    if not np.issubdtype(z.dtype, np.number) or np.issubdtype(z.dtype, np.complexfloating):
+        raise InputError(f"heightfield must hold real numbers, got dtype {z.dtype}")
+    bad = ~np.isfinite(z)
+    if bad.any():
+        iy, ix = np.argwhere(bad)[0]
+        raise InputError(
+            f"heightfield has {int(bad.sum())} non-finite cells (first at iy={iy}, ix={ix})"
+        )
+    if (z < 0).any():
+        iy, ix = np.argwhere(z < 0)[0]
+        raise InputError(
+            f"heightfield has negative heights (min {float(z.min()):.4g} m at iy={iy}, ix={ix})"
+        )
+    if (z > MAX_HEIGHT).any():
+        iy, ix = np.argwhere(z > MAX_HEIGHT)[0]
+        raise InputError(
+            f"heightfield has heights above {MAX_HEIGHT:g} m (max {float(z.max()):.4g} m at "
+            f"iy={iy}, ix={ix}): heights are metres above the ground plane"
+        )
 
 
 def check_pose(hf: Heightfield, pose, *, margin: float = 0.0, what: str = "dig pose") -> tuple:

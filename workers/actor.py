@@ -14,6 +14,7 @@ import time
 
 import ray
 from wlplan.workers import evaluation
+from wlplan.workers.evaluation import digests
 
 # Fault tolerance: a dead actor is restarted (without limit) and its in-flight
 # calls are retried, so a killed worker costs time, never results.
@@ -112,7 +113,10 @@ class EvaluationWorker:
         out = evaluation.expand_states(self.model, states, poses, a_load)
         self.busy_s += time.perf_counter() - t0
         self.calls += 1
-        patches = [evaluation.diff_patch(p.z, h.z) for p, h in zip(states, out, strict=True)]
+        # Each child as the box the loading changed, with its content hash and checksum
+        # made here, in parallel with the other workers, not in the coordinator.
+        patches = [(*evaluation.diff_patch(p.z, h.z), digests(h))
+                   for p, h in zip(states, out, strict=True)]
         del states, out
         _release_memory()
         return patches

@@ -2,7 +2,8 @@
 
 A backend takes the batches of one round (``evaluate``: states and their settings;
 ``expand``: states, poses and actions), computes or submits them, and ``gather`` hands
-back their answers, candidate rows per state or the children's heights. Both run
+back their answers, candidate rows per state or the children
+(``workers.evaluation.Child``: the state and the box its loading changed). Both run
 ``workers.evaluation``, so a local answer and a distributed one are the same code's.
 """
 
@@ -32,7 +33,8 @@ class LocalBackend:
                 for states, s in batches]
 
     def expand(self, batches: list[tuple[list, np.ndarray, np.ndarray]]) -> list[list]:
-        return [[h.z for h in evaluation.expand_states(self.model, states, p, a)]
+        return [[evaluation.child_of(parent, h) for parent, h in
+                 zip(states, evaluation.expand_states(self.model, states, p, a), strict=True)]
                 for states, p, a in batches]
 
     def gather(self, pending):
@@ -73,8 +75,9 @@ class RayBackend:
         got = self.pool.gather(futs)
         if kind == "evaluate":
             return got
-        # Workers send back only the changed box of each child (workers.evaluation.diff_patch).
-        return [[evaluation.apply_patch(h.z, patch) for h, patch in zip(b[0], g, strict=True)]
+        # Workers send back only the changed box of each child and its digests
+        # (workers.evaluation.diff_patch, digests).
+        return [[evaluation.rebuild_child(h, patch) for h, patch in zip(b[0], g, strict=True)]
                 for b, g in zip(batches, got, strict=True)]
 
     def _put(self, states) -> tuple[list, list]:

@@ -9,8 +9,12 @@ per state travels back from a worker and is stored as it is.
 
 from __future__ import annotations
 
+import hashlib
+from typing import NamedTuple
+
 import numpy as np
 from wlplan.models.candidates import ROW, Candidates, Settings
+from wlplan.models.digest import remember_digests, state_digests
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.listup import listup
 
@@ -78,6 +82,38 @@ def diff_patch(parent: np.ndarray, child: np.ndarray) -> tuple[int, int, int, in
                           .any(axis=0))
     r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
     return r0, r1, c0, c1, np.ascontiguousarray(child[r0:r1, c0:c1])
+
+
+class Child(NamedTuple):
+    """A Φ expansion's answer: the child ``state`` and the box its loading changed, the
+    parent's cells [r0 : r0 + h, c0 : c0 + w] set to ``box`` [h, w] m (the cache keeps
+    the box, not the map)."""
+
+    state: Heightfield
+    r0: int
+    c0: int
+    box: np.ndarray
+
+
+def child_of(parent: Heightfield, state: Heightfield) -> Child:
+    """``state`` with the box in which it differs from ``parent`` (:func:`diff_patch`)."""
+    r0, _, c0, _, box = diff_patch(parent.z, state.z)
+    return Child(state, r0, c0, box)
+
+
+def digests(hf: Heightfield) -> tuple[str, str]:
+    """(content hash, entry checksum) of a child state (``models.digest.state_digests``)."""
+    return state_digests(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))
+
+
+def rebuild_child(parent: Heightfield, patch: tuple) -> Child:
+    """The child a worker sent as ``(r0, r1, c0, c1, box, digests)`` (``diff_patch`` plus
+    :func:`digests`): the parent with the box set, its digests attached as sent (they
+    are of the same bytes)."""
+    r0, _, c0, _, box, sent = patch
+    state = parent.with_box(r0, c0, box)
+    remember_digests(state, sent)
+    return Child(state, r0, c0, box)
 
 
 def apply_patch(parent: np.ndarray, patch: tuple) -> np.ndarray:

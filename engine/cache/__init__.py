@@ -9,6 +9,7 @@ caller computes and puts.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,8 @@ from wlplan.engine.cache.keys import (
 from wlplan.engine.cache.memory import MemoryCache
 from wlplan.engine.cache.store import GROUPS, SegmentStore, disk_usage, prune, unindexed_segments
 from wlplan.models.candidates import Candidates
+from wlplan.models.digest import remember_digests
+from wlplan.models.errors import InputError
 
 __all__ = ["CACHE_FORMAT", "CacheStats", "StateCache", "disk_usage", "eval_key", "expand_key",
            "prune", "state_hash", "unindexed_segments"]
@@ -73,20 +76,47 @@ class StateCache:
         self._put("evals", key, c.to_rows())
 
     def get_child(self, key: str, like) -> object | None:
-        """The cached child heightfield (on the grid of ``like``), or None."""
+        """The cached child of ``like``, its parent (the state the key's expansion starts
+        from), or None.
+
+        An entry is the box the loading changed (:meth:`put_child`); the child is the
+        parent with the box set, checked against the checksum of the whole child it was
+        stored with, so a damaged box, or one put under another parent, is a miss.
+        """
+        mk = "children/" + key
         hit = self._get("children", key)
         if hit is None:
             return None
-        from wlplan.models.heightfield import Heightfield
+        box, attrs = hit
+        try:
+            child = like.with_box(*attrs["at"], box)
+            known = attrs.get("state")
+            if known is not None:  # put by this process: the digests are the child's
+                remember_digests(child, (known, attrs["h"]))
+                return child
+            digests = state_digests(child, hashlib.sha256(np.ascontiguousarray(child.z)))
+            ok, why = digests[1] == attrs["h"], "checksum mismatch"
+        except (InputError, ValueError, IndexError) as exc:  # a box that does not fit
+            ok, why = False, repr(exc)
+        if ok:
+            attrs["state"] = digests[0]  # a later hit in memory skips the check
+            return child
+        self._memory.drop(mk)
+        self.stats.hits_disk -= 1  # counted as read by _get; it is a miss
+        self.stats.misses += 1
+        if self._store is not None:
+            self._store.reject("children", key, why)
+        return None
 
-        hf = Heightfield(hit[0], like.origin, like.cell)
-        base = hit[1].get("sha256")
-        if base is not None:  # read from disk: the checksum's pass also gives the state hash
-            state_digests(hf, base.copy())
-        return hf
-
-    def put_child(self, key: str, hf) -> None:
-        self._put("children", key, hf.z, checksum=state_checksum(hf))
+    def put_child(self, key: str, hf, patch: tuple | None = None) -> None:
+        """Cache ``hf`` as its parent's cells [r0 : r0 + h, c0 : c0 + w] set to ``box``,
+        ``patch`` = (r0, c0, box [h, w]) (``workers.evaluation.Child``); without a patch,
+        the whole map is the box. A loading changes a few m² of a ~600 m² map: a box
+        is ~1/20 of a state to keep, compress and write."""
+        r0, c0, box = (0, 0, hf.z) if patch is None else patch
+        self._put("children", key, np.asarray(box, np.float32),
+                  attrs={"at": (int(r0), int(c0)), "h": state_checksum(hf),
+                         "state": state_hash(hf)})
 
     def flush(self, *, wait: bool = True) -> None:
         """Write the entries put since the last flush to disk (one segment per kind).
@@ -134,11 +164,12 @@ class StateCache:
         self.stats.misses += 1
         return None
 
-    def _put(self, group: str, key: str, data: np.ndarray, *,
-             checksum: str | None = None) -> None:
-        """``checksum``: the entry's (``keys.checksum(data)``) if the caller has it already."""
+    def _put(self, group: str, key: str, data: np.ndarray, *, attrs: dict | None = None) -> None:
+        """``attrs`` of a child: where its box goes (``at``), the whole child's checksum
+        (``h``) and state hash (``state``)."""
         data = np.ascontiguousarray(data)
-        self._memory.put(group + "/" + key, (data, {}))
+        attrs = attrs or {}
+        self._memory.put(group + "/" + key, (data, attrs))
         if self._store is not None:
-            self._pending[group].append((key, data, checksum))
+            self._pending[group].append((key, data, attrs))
             self.stats.writes += 1

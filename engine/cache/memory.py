@@ -32,6 +32,12 @@ class MemoryCache:
         data, attrs = self._mem[mk]
         return unpack(data), attrs
 
+    def drop(self, mk: str) -> None:
+        """Forget ``mk`` (a damaged entry), if held."""
+        old = self._mem.pop(mk, None)
+        if old is not None:
+            self.size -= old[0].nbytes
+
     def put(self, mk: str, value: tuple) -> None:
         """Hold ``value`` = (data, attrs) under ``mk``, dropping the oldest beyond the cap."""
         if self._packing and mk.startswith("children/"):

@@ -1,18 +1,18 @@
 """The state cache on disk: a Zarr store of segments, an index of entries, a lock.
 
 The entries of whole rounds are written together as one *segment* per kind (a Zarr
-array: for pile states one shard file holding one Blosc-LZ4 chunk per state, for
-candidate rows one chunk); then one line per entry (key, segment, rows, checksum) is
-appended to ``index.jsonl`` and fsynced. A segment whose write was interrupted is never
-indexed, so never read; a read that fails or does not match its checksum is logged,
-counted and treated as a miss, never used. Jobs may share a store: a segment's name is
-taken by creating its folder, and index appends and :func:`prune` hold an ``flock``.
+array of one Blosc-LZ4 chunk: a round's candidate rows, or the boxes its children's
+loadings changed, end to end); then one line per entry (key, segment, span, a child's
+box placement, checksum) is appended to ``index.jsonl`` and fsynced. A segment whose
+write was interrupted is never indexed, so never read; a read that fails or does not
+match its checksum is logged, counted and treated as a miss, never used. Jobs may
+share a store: a segment's name is taken by creating its folder, and index appends
+and :func:`prune` hold an ``flock``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import json
 import logging
 import os
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 from wlplan.engine.cache.codec import single_threaded_blosc, store_codec
-from wlplan.engine.cache.keys import CACHE_FORMAT, checksum, finish_checksum
+from wlplan.engine.cache.keys import CACHE_FORMAT, checksum
 from wlplan.models.atomic import write_text
 from wlplan.models.candidates import ROW
 from wlplan.models.errors import InputError
@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 
 GROUPS = ("evals", "children")  # candidate rows; pile states (Φ expansions' children)
 CORRUPT_LOGGED = 5  # corrupt entries named in the log; the rest are only counted
-_DECODED_BYTES = 64 << 20  # decoded evals segments kept for reads (SegmentStore._rows)
+_DECODED_BYTES = 64 << 20  # decoded segments kept for reads (SegmentStore._decoded_segment)
 _OPEN_SEGMENTS = 1024  # open segment handles kept (SegmentStore._segment)
 
 
@@ -88,23 +88,32 @@ class SegmentStore:
 
     def read(self, group: str, key: str):
         """(data, attrs) of an indexed entry, or None if it is damaged (logged, counted,
-        dropped from the index). A pile state's attrs carry the SHA-256 of its heights
-        (``sha256``), from which its state hash is finished without a second pass."""
+        dropped from the index).
+
+        Candidate rows are checked here against their checksum. A child is its box,
+        with attrs ``at`` (where the box goes) and ``h`` (the whole child's checksum):
+        it can only be checked once set into its parent, which the caller holds
+        (``StateCache.get_child``, which calls :meth:`reject` on a mismatch).
+        """
         entry = self.index[group + "/" + key]
         try:
-            attrs = {}
+            flat = self._decoded_segment(group, entry["s"])[entry["a"] : entry["b"]]
             if group == "children":
-                data = np.ascontiguousarray(self._segment(group, entry["s"])[entry["a"]])
-                attrs["sha256"] = base = hashlib.sha256(data)
-                ok = entry["h"] == finish_checksum(base.copy(), data)
-            else:
-                data = self._rows(entry["s"])[entry["a"] : entry["b"]]
-                ok = entry["h"] == checksum(data)
+                r0, c0, h, w = entry["r"]
+                return flat.reshape(h, w), {"at": (r0, c0), "h": entry["h"]}
+            data = flat.reshape(-1, ROW)
+            ok = entry["h"] == checksum(data)
             why = "checksum mismatch"
         except Exception as exc:  # a damaged entry can fail in many ways; none is usable
             ok, data, why = False, None, repr(exc)
         if ok:
-            return data, attrs
+            return data, {}
+        self.reject(group, key, why)
+        return None
+
+    def reject(self, group: str, key: str, why: str) -> None:
+        """A damaged entry: counted, named in the log (the first few), dropped from the
+        index (so recomputed, and overwritten by the next write of its key)."""
         self.stats.corrupt += 1
         # a damaged segment spoils hundreds of entries: name a few, count them all
         if self.stats.corrupt <= CORRUPT_LOGGED:
@@ -112,7 +121,6 @@ class SegmentStore:
                         key[:12], why, " (further ones are counted in job.json, "
                         "cache.corrupt)" if self.stats.corrupt == CORRUPT_LOGGED else "")
         self.index.pop(group + "/" + key, None)
-        return None
 
     def _segment(self, group: str, name: str):
         """The open Zarr array of a segment. Opening one reads and parses its metadata
@@ -127,49 +135,46 @@ class SegmentStore:
             self._open[key] = arr
         return arr
 
-    def _rows(self, name: str) -> np.ndarray:
-        """The decoded rows of an evals segment. A segment is one chunk (one round's
-        evaluations), and a rerun reads its entries one by one: the chunk is decoded
-        once, not once per entry, and kept in a small LRU of its own (bytes-capped)."""
-        rows = self._decoded.get(name)
-        if rows is None:
-            rows = np.asarray(self._segment("evals", name)[...])
-            self._decoded[name] = rows
-            self._decoded_size += rows.nbytes
+    def _decoded_segment(self, group: str, name: str) -> np.ndarray:
+        """A segment's decoded array. A segment is one chunk (one round's entries), and a
+        rerun reads its entries one by one: the chunk is decoded once, not once per
+        entry, and kept in a small LRU of its own (bytes-capped)."""
+        mk = group + "/" + name
+        flat = self._decoded.get(mk)
+        if flat is None:
+            flat = np.asarray(self._segment(group, name)[...])
+            self._decoded[mk] = flat
+            self._decoded_size += flat.nbytes
             while self._decoded_size > _DECODED_BYTES and len(self._decoded) > 1:
                 _, old = self._decoded.popitem(last=False)
                 self._decoded_size -= old.nbytes
         else:
-            self._decoded.move_to_end(name)
-        return rows
+            self._decoded.move_to_end(mk)
+        return flat
 
     def _write_segment(self, group: str, name: str, items: list) -> list[dict]:
-        node = self._root[group]
-        if group == "children":
-            stack = np.stack([d for _, d, _ in items])
-            # One shard file per segment, one LZ4 chunk per state inside it: a chunk file
-            # per state (mkdir, temp file, rename; Zstd) costs the driver ~2.3 ms of CPU a
-            # state, this ~0.7 ms, and the driver's CPU is taken from the workers' pinned
-            # cores. A read costs ~0.5 ms more (the shard's index), and reads are ~5x
-            # fewer than writes (docs/engine.md).
-            arr = node.create_array(name, shape=stack.shape, dtype=stack.dtype,
-                                    chunks=(1, *stack.shape[1:]), shards=stack.shape,
-                                    compressors=store_codec(),
-                                    config={"write_empty_chunks": True})
-            arr[...] = stack
-            spans = [(i, i + 1) for i in range(len(items))]
-        else:
-            rows = np.concatenate([d for _, d, _ in items]).reshape(-1, ROW)
-            arr = node.create_array(name, shape=rows.shape, dtype=rows.dtype,
-                                    chunks=(max(len(rows), 1), ROW))
-            arr[...] = rows
-            at, spans = 0, []
-            for _, d, _ in items:
-                spans.append((at, at + len(d)))
-                at += len(d)
-        return [{"k": group + "/" + k, "s": name, "a": a, "b": b,
-                 "h": checksum(d) if h is None else h}
-                for (k, d, h), (a, b) in zip(items, spans, strict=True)]
+        """One segment of ``items`` [(key, data, attrs)]: their data flattened end to end
+        into one Blosc-LZ4 chunk; an index entry per item (its span, a child's box
+        placement ``r`` = [r0, c0, h, w], the checksum ``h``)."""
+        flat = np.concatenate([d.ravel() for _, d, _ in items])
+        # One chunk per segment: a child is the box its loading changed (~1/20 of a map),
+        # so a round's children are a few hundred kB, and a chunk (or a shard file) per
+        # entry would cost more in Zarr's per-chunk work than the data itself.
+        arr = self._root[group].create_array(name, shape=flat.shape, dtype=flat.dtype,
+                                             chunks=(max(len(flat), 1),),
+                                             compressors=store_codec())
+        arr[...] = flat
+        out, at = [], 0
+        for k, d, attrs in items:
+            e = {"k": group + "/" + k, "s": name, "a": at, "b": at + d.size}
+            if group == "children":
+                e["r"] = [*attrs["at"], *d.shape]
+                e["h"] = attrs["h"]
+            else:
+                e["h"] = checksum(d)
+            at += d.size
+            out.append(e)
+        return out
 
 
 def _open_store(path: Path):
@@ -229,6 +234,10 @@ def _check_store(path: Path) -> None:
     try:
         root = zarr.open_group(str(path), mode="r")
         found = root.attrs.get("format")
+        if isinstance(found, str) and found.startswith("wlplan-cache-") and found != CACHE_FORMAT:
+            raise InputError(f"{path} is a state cache of another wlplan version (format "
+                             f"{found!r}, this one reads {CACHE_FORMAT!r}); delete it, or use "
+                             "another --cache (a results folder's other files are kept)")
         if found not in (None, CACHE_FORMAT):
             raise refuse(f"format {found!r}")
         members = dict(root.members())

@@ -34,6 +34,16 @@ def test_engine_benchmark():
 
 
 @pytest.mark.slow
+def test_driver_benchmark_splits_the_cpu_and_replays():
+    r = bench("bench_driver.py", "--quick")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.startswith("machine: ")
+    (line,) = [x for x in r.stdout.splitlines() if x.strip().startswith("this code:")]
+    assert "driver" in line and "workers" in line and "replay" in line
+    assert "check: the replays computed no prediction: True" in r.stdout
+
+
+@pytest.mark.slow
 def test_demo_benchmark_prints_the_split():
     """bench_demo runs `wlplan demo` as users do and splits its end to end with the run's
     job.json (phases): the parts it names are there and its check passes."""

@@ -150,3 +150,32 @@ def test_a_damaged_segment_names_a_few_entries_and_counts_all(tmp_path, caplog):
     assert fresh.stats.corrupt == CORRUPT_LOGGED + 4
     lines = [r for r in caplog.records if "is corrupt" in r.getMessage()]
     assert len(lines) == CORRUPT_LOGGED and "counted in job.json" in lines[-1].getMessage()
+
+
+def test_a_child_is_kept_as_its_box_and_rebuilt_exactly_from_its_parent(tmp_path):
+    """A loading's child is stored as the box it changed (a small part of the map on disk)
+    and read back in a new process from its parent bit for bit, with the state hash a
+    fresh pass gives; under another parent it is a miss, counted as corrupt."""
+    from wlplan.engine.cache.store import disk_usage, read_index
+    from wlplan.models.heightfield import Heightfield
+    from wlplan.workers.evaluation import child_of
+
+    parent = reference_pile(0)
+    z = parent.z.copy()
+    z[40:60, 100:130] += 0.25
+    kid = child_of(parent, Heightfield(z, parent.origin, parent.cell))
+    assert kid.box.shape == (20, 30) and (kid.r0, kid.c0) == (40, 100)
+    cache = StateCache(tmp_path / "c.zarr")
+    cache.put_child("a" * 64, kid.state, (kid.r0, kid.c0, kid.box))
+    assert np.array_equal(cache.get_child("a" * 64, parent).z, z)  # from memory
+    cache.flush()
+    (entry,) = read_index(tmp_path / "c.zarr" / "index.jsonl").values()
+    assert entry["r"] == [40, 100, 20, 30]
+    assert disk_usage(tmp_path / "c.zarr" / "children") < parent.z.nbytes / 20
+    fresh = StateCache(tmp_path / "c.zarr")
+    got = fresh.get_child("a" * 64, parent)
+    assert np.array_equal(got.z, z) and fresh.stats.hits_disk == 1
+    assert state_hash(got) == state_hash(Heightfield(z, parent.origin, parent.cell))
+    other = StateCache(tmp_path / "c.zarr")
+    assert other.get_child("a" * 64, reference_pile(1)) is None  # not its parent
+    assert (other.stats.corrupt, other.stats.misses, other.stats.hits_disk) == (1, 1, 0)

@@ -133,6 +133,17 @@ def test_absent_or_empty_folders_become_caches_and_old_stores_stay_readable(tmp_
     assert json.loads((old / "zarr.json").read_text())["attributes"]["format"] == CACHE_FORMAT
 
 
+def test_a_store_of_another_wlplan_version_is_refused_untouched(tmp_path):
+    import zarr
+
+    store = _store(tmp_path / "c.zarr")
+    zarr.open_group(str(store), mode="a").attrs["format"] = "wlplan-cache-1"
+    before = _snapshot(store)
+    with pytest.raises(InputError, match="another wlplan version .*'wlplan-cache-1'.*delete it"):
+        StateCache(store)
+    assert _snapshot(store) == before
+
+
 def test_binary_junk_in_the_index_is_skipped_and_counted_once(tmp_path, caplog, capsys):
     from wlplan.engine.cli import main
 

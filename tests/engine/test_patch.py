@@ -27,3 +27,21 @@ def test_a_loading_patch_is_small_and_exact():
     patch = diff_patch(hf.z, child.z)
     assert np.array_equal(apply_patch(hf.z, patch), child.z)
     assert 0 < patch[4].size < hf.z.size / 10
+
+
+def test_a_workers_child_carries_the_digests_a_fresh_pass_gives():
+    """A worker sends a child as its box and digests; rebuilt from the parent it is the
+    child bit for bit, and the digests it carries are those of a fresh pass."""
+    from wlplan.engine.cache import state_hash
+    from wlplan.engine.cache.keys import state_checksum
+    from wlplan.models.heightfield import Heightfield
+    from wlplan.workers.evaluation import digests, rebuild_child
+
+    hf = reference_pile(0)
+    child = simulate(hf, listup(hf)[3], A_LOAD_INITIAL).heightfield
+    kid = rebuild_child(hf, (*diff_patch(hf.z, child.z), digests(child)))
+    assert np.array_equal(kid.state.z, child.z) and kid.state.origin == child.origin
+    assert np.array_equal(hf.z[: kid.r0], kid.state.z[: kid.r0])  # the parent's outside
+    fresh = Heightfield(child.z.copy(), child.origin, child.cell)  # no digests yet
+    assert state_hash(kid.state) == state_hash(fresh)
+    assert state_checksum(kid.state) == state_checksum(fresh)

@@ -1,0 +1,214 @@
+"""The coordinator's own cost: where the CPU goes while a job graph runs on Ray workers.
+
+    python benchmarks/bench_driver.py [--piles 0-3] [--depths 2 4] [--horizon 15]
+                                      [--workers 2] [--baseline REV] [--repeat K]
+    python benchmarks/bench_driver.py --quick        # a smoke test (1 pile, d = 1, N = 2,
+                                                     # in this process: no Ray)
+
+One job (tree search on ``--piles`` × ``--depths``, N = ``--horizon``, the shipped
+world model) runs with ``--workers`` Ray workers in a fresh process, into a fresh
+results folder. Per run it prints the job graph's wall-clock; the CPU seconds spent
+during the job graph by the driver process (all its threads: the coordinator, the
+cache's writer, Ray's client), by the workers and by Ray's own processes, read from
+``/proc``; the state cache's size on disk; and a replay of the finished job through
+that cache (``reuse=False``: every answer is read back, nothing is computed). On two
+cores the driver's CPU is taken from the workers (Ray runs them at nice 15), so it
+is the thin-coordinator figure of the engine-speed issue.
+
+``--baseline REV`` runs the same protocol with git revision REV (a temporary ``git
+worktree`` imported ahead of the installed package), alternating with this code
+``--repeat`` times. Checks (the script exits 1 if one fails): every search's plan
+equals the baseline's (dig poses within 1e-6, actions within 1e-5) and the replay
+computes no prediction.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from contextlib import nullcontext
+
+from _baseline import baseline_path
+from _machine import machine_line
+
+# The protocol, run in a fresh process by this code and by the baseline's (stdin: the
+# job and the worker count; stdout: one JSON line). It uses only what every revision
+# since the coordinator has: run_job, parse_job, load_model, Coordinator.run.
+_RUN = r'''
+import json, os, sys, tempfile, time
+from pathlib import Path
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+from wlplan.engine import coordinator
+from wlplan.engine.job import parse_job
+from wlplan.engine.loaders import load_model
+from wlplan.engine.runner import run_job
+
+HZ = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_by_kind():
+    """CPU seconds so far of this process and every process below it, by kind."""
+    kids, out = {}, {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            text = stat.read_text()
+            name = text[text.index("(") + 1 : text.rindex(")")]
+            f = text.rsplit(")", 1)[1].split()
+            kids.setdefault(int(f[1]), []).append((int(stat.parent.name), name,
+                                                   (int(f[11]) + int(f[12])) / HZ))
+        except (OSError, ValueError, IndexError):
+            pass
+    me = os.times()
+    out[(os.getpid(), "driver")] = me.user + me.system
+    todo = [os.getpid()]
+    while todo:
+        for pid, name, cpu in kids.get(todo.pop(), []):
+            out[(pid, name)] = cpu
+            todo.append(pid)
+    return out
+
+
+seen = {}
+run = coordinator.Coordinator.run
+
+
+def timed_run(self, searches):
+    a, t0 = cpu_by_kind(), time.perf_counter()
+    done = run(self, searches)
+    seen["graph_s"] = time.perf_counter() - t0
+    kinds = {}
+    for (pid, name), cpu in cpu_by_kind().items():
+        kind = ("driver" if name == "driver" else "workers"
+                if name.startswith("ray::Evaluation") else "Ray")
+        kinds[kind] = kinds.get(kind, 0.0) + cpu - a.get((pid, name), 0.0)
+    seen["cpu_s"] = kinds
+    return done
+
+
+coordinator.Coordinator.run = timed_run
+spec = json.loads(sys.stdin.read())
+model = load_model("neural")
+with tempfile.TemporaryDirectory() as tmp:
+    out = Path(tmp) / "out"
+    recs = run_job(parse_job(spec["job"]), out, workers=spec["workers"], model=model,
+                   progress=False, reuse=False)
+    first = dict(seen)
+    size = sum(f.stat().st_size for f in (out / "cache.zarr").rglob("*") if f.is_file())
+    again = run_job(parse_job(spec["job"]), out, workers=spec["workers"], model=model,
+                    progress=False, reuse=False)
+plans = {}
+for label, r in recs.items():
+    plans[label] = [[*c.dig_pose.rad(), *map(float, c.a_load)] for c in r.cycles]
+print(json.dumps({
+    "graph_s": first["graph_s"], "cpu_s": first["cpu_s"], "store_bytes": size,
+    "replay_s": seen["graph_s"], "replay_cpu_s": seen["cpu_s"],
+    "computed": sum(r.predictions.computed for r in recs.values()),
+    "replay_computed": sum(r.predictions.computed for r in again.values()),
+    "plans": plans, "model": model.identity,
+}))
+'''
+
+
+def _parse_piles(text: str) -> list[int]:
+    if "-" in text:
+        lo, hi = text.split("-")
+        return list(range(int(lo), int(hi) + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def run_once(spec: dict, *, pythonpath: str | None = None) -> dict:
+    """The protocol in a fresh process; ``pythonpath`` puts another ``wlplan`` first."""
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    proc = subprocess.run([sys.executable, "-c", _RUN], input=json.dumps(spec), env=env,
+                          capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"run failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def same_plans(a: dict, b: dict) -> bool:
+    """The same decisions: every dig pose within 1e-6 and every action within 1e-5."""
+    import numpy as np
+
+    if a.keys() != b.keys():
+        return False
+    for label in a:
+        x, y = np.array(a[label]), np.array(b[label])
+        if x.shape != y.shape or not (np.allclose(x[:, :3], y[:, :3], rtol=0, atol=1e-6)
+                                      and np.allclose(x[:, 3:], y[:, 3:], rtol=0, atol=1e-5)):
+            return False
+    return True
+
+
+def _line(who: str, r: dict) -> str:
+    cpu = r["cpu_s"]
+    return (f"    {who}: job graph {r['graph_s']:6.2f} s; CPU during it: driver "
+            f"{cpu.get('driver', 0):5.2f} s, workers {cpu.get('workers', 0):5.2f} s, Ray "
+            f"{cpu.get('Ray', 0):4.2f} s; store {r['store_bytes'] / 2**20:6.1f} MB; replay "
+            f"{r['replay_s']:5.2f} s (driver CPU {r['replay_cpu_s'].get('driver', 0):.2f} s)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--piles", type=_parse_piles, default=[0, 1, 2, 3],
+                    help="reference pile seeds: 0-3 or 0,3,5")
+    ap.add_argument("--depths", type=int, nargs="+", default=[2, 4])
+    ap.add_argument("--horizon", type=int, default=15)
+    ap.add_argument("--workers", type=int, default=2,
+                    help="Ray workers (0: the job graph in the driver's process, no Ray)")
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help="also run git revision REV on the same job, in this run")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs per side, alternating with the baseline's")
+    ap.add_argument("--quick", action="store_true", help="1 pile, d = 1, N = 2: a smoke test")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.piles, args.depths, args.horizon, args.workers = [0], [1], 2, 0
+    if args.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {args.repeat}")
+    spec = {"workers": args.workers, "job": {
+        "model": "neural", "horizon": args.horizon, "save_piles": False, "plots": False,
+        "sweep": [{"piles": args.piles, "strategies": ["tree"], "depths": args.depths}]}}
+    print(machine_line(f"{args.workers} Ray worker(s)"))
+    print(f"piles {args.piles} x tree d in {args.depths}, N={args.horizon}, "
+          f"{args.workers} worker(s), into a fresh folder, then replayed through its cache")
+    mine, base = [], []
+    with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
+        for _ in range(args.repeat):
+            mine.append(run_once(spec))
+            print(_line("this code", mine[-1]))
+            if base_path:
+                base.append(run_once(spec, pythonpath=base_path))
+                print(_line(f"baseline {args.baseline}", base[-1]))
+    ok = True
+    replay_ok = all(r["replay_computed"] == 0 for r in mine + base)
+    print(f"check: the replays computed no prediction: {replay_ok}")
+    ok &= replay_ok
+    if base:
+        def best(runs, key):
+            return min(r[key] for r in runs)
+
+        def driver(runs):
+            return min(r["cpu_s"].get("driver", 0.0) for r in runs)
+
+        print(f"this / baseline (best of {args.repeat}): job graph "
+              f"{best(mine, 'graph_s') / best(base, 'graph_s'):.2f}, driver CPU "
+              f"{driver(mine) / max(driver(base), 1e-9):.2f}, store "
+              f"{best(mine, 'store_bytes') / best(base, 'store_bytes'):.2f}, replay "
+              f"{best(mine, 'replay_s') / best(base, 'replay_s'):.2f}")
+        same = all(same_plans(m["plans"], b["plans"]) for m, b in zip(mine, base, strict=True))
+        print(f"check: every plan has the baseline's decisions (poses 1e-6, actions 1e-5): "
+              f"{same}")
+        ok &= same
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
