@@ -26,8 +26,12 @@ def run(args) -> int:
         fmt = json.loads(meta.read_text()).get("attributes", {}).get("format")
     except (OSError, ValueError, AttributeError):
         fmt = None
-    if fmt != CACHE_FORMAT:
+    # a store of another cache format is still segments and an index: its size is shown
+    # and it can be pruned, though jobs refuse to use it
+    if not (isinstance(fmt, str) and fmt.startswith("wlplan-cache-")):
         raise InputError(f"not a wlplan cache (no readable {CACHE_FORMAT!r} store): {args.path}")
+    other = (f" (format {fmt!r}, of another wlplan version: jobs refuse it, and deleting it "
+             "loses nothing they can use)") if fmt != CACHE_FORMAT else ""
     if args.prune_mb is not None:
         if not (math.isfinite(args.prune_mb) and args.prune_mb >= 0):
             raise InputError(f"--prune-mb must be a finite number >= 0, got {args.prune_mb}")
@@ -39,5 +43,5 @@ def run(args) -> int:
         note = (f", of which {sum(disk_usage(s) for s in stray) / 1e6:.1f} MB in "
                 f"{len(stray)} unindexed segments left by interrupted runs (--prune-mb "
                 "removes those first)") if stray else ""
-        print(f"{args.path}: {disk_usage(args.path) / 1e6:.1f} MB{note}")
+        print(f"{args.path}: {disk_usage(args.path) / 1e6:.1f} MB{note}{other}")
     return 0

@@ -133,7 +133,7 @@ def test_absent_or_empty_folders_become_caches_and_old_stores_stay_readable(tmp_
     assert json.loads((old / "zarr.json").read_text())["attributes"]["format"] == CACHE_FORMAT
 
 
-def test_a_store_of_another_wlplan_version_is_refused_untouched(tmp_path):
+def test_a_store_of_another_wlplan_version_is_refused_untouched(tmp_path, capsys):
     import zarr
 
     store = _store(tmp_path / "c.zarr")
@@ -141,6 +141,11 @@ def test_a_store_of_another_wlplan_version_is_refused_untouched(tmp_path):
     before = _snapshot(store)
     with pytest.raises(InputError, match="another wlplan version .*'wlplan-cache-1'.*delete it"):
         StateCache(store)
+    assert _snapshot(store) == before
+    from wlplan.engine.cli import main
+
+    assert main(["cache", str(store)]) == 0  # its size is still shown, untouched
+    assert "of another wlplan version" in capsys.readouterr().out
     assert _snapshot(store) == before
 
 
