@@ -66,8 +66,11 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         if (rec := finished(out, s, keys[s.label], plots=job.plots)) is not None}
     if len(reused) == len(job.searches) and address is None:  # nothing to run: no Ray
         workers = 0
-    # A store given with --cache is opened (and refused if damaged or not a cache) before
-    # anything is started or written; the default one lives in OUT, made below.
+    # A store given with --cache, or OUT's own from an earlier run, is opened (and refused
+    # if damaged, not a cache or another version's) before anything is started or written;
+    # a new default one is made in OUT below.
+    if cache_path is None and (out / "cache.zarr").exists():
+        cache_path = out / "cache.zarr"
     cache = StateCache(cache_path) if cache_path is not None else None
     phases = {"prepare_s": time.perf_counter() - t_start}
     if workers == 0:

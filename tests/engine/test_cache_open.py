@@ -149,6 +149,28 @@ def test_a_store_of_another_wlplan_version_is_refused_untouched(tmp_path, capsys
     assert _snapshot(store) == before
 
 
+def test_a_rerun_over_an_older_versions_cache_is_one_line_and_changes_nothing(tmp_path, capsys,
+                                                                               monkeypatch):
+    """A results folder from another wlplan version: its own cache.zarr is refused before
+    Ray starts or anything is written, the earlier run's files as they were."""
+    import zarr
+    from wlplan.engine.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\nsave_piles = false\n'
+                                       '[[sweep]]\npiles = [0]\nstrategies = ["greedy"]\n')
+    (tmp_path / "out").mkdir()
+    store = _store(tmp_path / "out" / "cache.zarr")
+    zarr.open_group(str(store), mode="a").attrs["format"] = "wlplan-cache-1"
+    (tmp_path / "out" / "job.toml").write_text("# the earlier run's job\n")
+    before = _snapshot(tmp_path / "out")
+    assert main(["run", "job.toml", "--out", "out", "--workers", "0", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("wlplan run: error: ") and "another wlplan version" in err
+    assert err.count("\n") == 1
+    assert _snapshot(tmp_path / "out") == before
+
+
 def test_binary_junk_in_the_index_is_skipped_and_counted_once(tmp_path, caplog, capsys):
     from wlplan.engine.cli import main
 
