@@ -3,7 +3,10 @@ baseline of a before/after that is timed in one run."""
 
 from __future__ import annotations
 
+import json
+import os
 import subprocess
+import sys
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -30,3 +33,17 @@ def baseline_path(rev: str) -> Iterator[str]:
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
                            capture_output=True, check=False)
+
+
+def run_protocol(code: str, spec: dict, *, pythonpath: str | None = None) -> dict:
+    """``code`` run by a fresh interpreter with ``spec`` as JSON on stdin; its last line of
+    stdout, as JSON. ``pythonpath`` (from :func:`baseline_path`) puts another ``wlplan``
+    first."""
+    env = dict(os.environ)
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
+    proc = subprocess.run([sys.executable, "-c", code], input=json.dumps(spec), env=env,
+                          capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"run failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])

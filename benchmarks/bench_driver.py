@@ -25,13 +25,9 @@ computes no prediction.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
-import sys
 from contextlib import nullcontext
 
-from _baseline import baseline_path
+from _baseline import baseline_path, run_protocol
 from _machine import machine_line
 
 # The protocol, run in a fresh process by this code and by the baseline's (stdin: the
@@ -123,14 +119,7 @@ def _parse_piles(text: str) -> list[int]:
 
 def run_once(spec: dict, *, pythonpath: str | None = None) -> dict:
     """The protocol in a fresh process; ``pythonpath`` puts another ``wlplan`` first."""
-    env = dict(os.environ)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    proc = subprocess.run([sys.executable, "-c", _RUN], input=json.dumps(spec), env=env,
-                          capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise SystemExit(f"run failed:\n{proc.stderr[-2000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    return run_protocol(_RUN, spec, pythonpath=pythonpath)
 
 
 def same_plans(a: dict, b: dict) -> bool:

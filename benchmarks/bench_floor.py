@@ -40,14 +40,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 import time
 from contextlib import nullcontext
 from pathlib import Path
 
-from _baseline import baseline_path
+from _baseline import baseline_path, run_protocol
 from _machine import machine_line
 
 GOAL = 0.5  # this / baseline ms per computed prediction (the engine-speed issue)
@@ -186,14 +183,7 @@ def _job_floor(path: Path, ms: float) -> str:
 
 def run_timer(spec: dict, *, pythonpath: str | None = None) -> dict:
     """Section 1's protocol in a fresh process; ``pythonpath`` puts another ``wlplan`` first."""
-    env = dict(os.environ)
-    if pythonpath:
-        env["PYTHONPATH"] = pythonpath
-    proc = subprocess.run([sys.executable, "-c", _TIMER], input=json.dumps(spec), env=env,
-                          capture_output=True, text=True, check=False)
-    if proc.returncode != 0:
-        raise SystemExit(f"timing run failed:\n{proc.stderr[-2000:]}")
-    return json.loads(proc.stdout)
+    return run_protocol(_TIMER, spec, pythonpath=pythonpath)
 
 
 def ms_per_prediction(run: dict, clock: str = "wall_s") -> float:

@@ -40,18 +40,20 @@ def state_hash(hf) -> str:
     known = getattr(hf, "__dict__", {}).get("_content_hash")
     if known is not None:
         return known
-    return state_digests(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))[0]
+    return state_digests(hf)[0]
 
 
-def state_digests(hf, base) -> tuple[str, str]:
+def state_digests(hf, base=None) -> tuple[str, str]:
     """(state hash, entry checksum) of ``hf`` from ``base``, a SHA-256 already fed its
-    heights' bytes.
+    heights' bytes (by default: fed them here).
 
     Both start with the heights' bytes, so one pass over them serves both (~0.3 ms
     for a 180 × 320 pile). The checksum equals ``checksum(hf.z)``. A read-only state
     remembers both (:func:`remember_digests`).
     """
     z = hf.z
+    if base is None:
+        base = hashlib.sha256(np.ascontiguousarray(z))
     key = base.copy()
     key.update(repr((z.shape, hf.origin, hf.cell)).encode())
     out = key.hexdigest(), finish_checksum(base, z)
@@ -72,7 +74,7 @@ def state_checksum(hf) -> str:
     known = getattr(hf, "__dict__", {}).get("_entry_digest")
     if known is not None:
         return known
-    return state_digests(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))[1]
+    return state_digests(hf)[1]
 
 
 def checksum(data: np.ndarray) -> str:

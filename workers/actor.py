@@ -13,8 +13,8 @@ import os
 import time
 
 import ray
+from wlplan.models.digest import state_digests
 from wlplan.workers import evaluation
-from wlplan.workers.evaluation import digests
 
 # Fault tolerance: a dead actor is restarted (without limit) and its in-flight
 # calls are retried, so a killed worker costs time, never results.
@@ -115,7 +115,7 @@ class EvaluationWorker:
         self.calls += 1
         # Each child as the box the loading changed, with its content hash and checksum
         # made here, in parallel with the other workers, not in the coordinator.
-        patches = [(*evaluation.diff_patch(p.z, h.z), digests(h))
+        patches = [(*evaluation.diff_patch(p.z, h.z), state_digests(h))
                    for p, h in zip(states, out, strict=True)]
         del states, out
         _release_memory()

@@ -9,12 +9,11 @@ per state travels back from a worker and is stored as it is.
 
 from __future__ import annotations
 
-import hashlib
 from typing import NamedTuple
 
 import numpy as np
 from wlplan.models.candidates import ROW, Candidates, Settings
-from wlplan.models.digest import remember_digests, state_digests
+from wlplan.models.digest import remember_digests
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.listup import listup
 
@@ -101,15 +100,10 @@ def child_of(parent: Heightfield, state: Heightfield) -> Child:
     return Child(state, r0, c0, box)
 
 
-def digests(hf: Heightfield) -> tuple[str, str]:
-    """(content hash, entry checksum) of a child state (``models.digest.state_digests``)."""
-    return state_digests(hf, hashlib.sha256(np.ascontiguousarray(hf.z)))
-
-
 def rebuild_child(parent: Heightfield, patch: tuple) -> Child:
     """The child a worker sent as ``(r0, r1, c0, c1, box, digests)`` (``diff_patch`` plus
-    :func:`digests`): the parent with the box set, its digests attached as sent (they
-    are of the same bytes)."""
+    ``models.digest.state_digests``): the parent with the box set, its digests attached
+    as sent (they are of the same bytes)."""
     r0, _, c0, _, box, sent = patch
     state = parent.with_box(r0, c0, box)
     remember_digests(state, sent)

@@ -9,7 +9,6 @@ caller computes and puts.
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -94,7 +93,7 @@ class StateCache:
             if known is not None:  # put by this process: the digests are the child's
                 remember_digests(child, (known, attrs["h"]))
                 return child
-            digests = state_digests(child, hashlib.sha256(np.ascontiguousarray(child.z)))
+            digests = state_digests(child)
             ok, why = digests[1] == attrs["h"], "checksum mismatch"
         except (InputError, ValueError, IndexError) as exc:  # a box that does not fit
             ok, why = False, repr(exc)

@@ -34,12 +34,13 @@ def test_a_workers_child_carries_the_digests_a_fresh_pass_gives():
     child bit for bit, and the digests it carries are those of a fresh pass."""
     from wlplan.engine.cache import state_hash
     from wlplan.engine.cache.keys import state_checksum
+    from wlplan.models.digest import state_digests
     from wlplan.models.heightfield import Heightfield
-    from wlplan.workers.evaluation import digests, rebuild_child
+    from wlplan.workers.evaluation import rebuild_child
 
     hf = reference_pile(0)
     child = simulate(hf, listup(hf)[3], A_LOAD_INITIAL).heightfield
-    kid = rebuild_child(hf, (*diff_patch(hf.z, child.z), digests(child)))
+    kid = rebuild_child(hf, (*diff_patch(hf.z, child.z), state_digests(child)))
     assert np.array_equal(kid.state.z, child.z) and kid.state.origin == child.origin
     assert np.array_equal(hf.z[: kid.r0], kid.state.z[: kid.r0])  # the parent's outside
     fresh = Heightfield(child.z.copy(), child.origin, child.cell)  # no digests yet
