@@ -1,6 +1,7 @@
 """``wlplan demo`` into a fresh folder: end to end against its own job graph, and the split.
 
     python benchmarks/bench_demo.py [--workers K] [--model neural|oracle] [--cycles N]
+                                    [--baseline REV] [--repeat K]
     python benchmarks/bench_demo.py --quick        # a smoke test (N = 1)
 
 Runs the README's first command as users run it (a subprocess, into an empty
@@ -9,7 +10,9 @@ and imports (until ``run_job`` starts), validating and loading (piles, world
 model, V-turn table), starting Ray, until every worker is ready, the job graph,
 replaying the plans in the simulator, drawing the plots, writing the results, the
 rest of ``run_job`` (job.json) and what follows it (shutting Ray down, printing
-the table, the interpreter's exit). The parts in between come
+the table, the interpreter's exit). ``--baseline REV`` runs REV's demo the same
+way (a temporary ``git worktree``), alternating ``--repeat`` times; the best of each
+side is compared. The parts in between come
 from the run's ``job.json`` (``phases``, ``engine.runner``). The
 check (exit 1 if it fails): every search of the demo finished with its
 results.json and plots, and the parts add up to no more than the end to end. The
@@ -25,27 +28,25 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import nullcontext
 from pathlib import Path
 
+from _baseline import baseline_path
 from _machine import machine_line
 
 GOAL = 2.0  # end to end / job graph
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--workers", type=int, default=None, help="as `wlplan demo --workers`")
-    ap.add_argument("--model", default="neural", help="as `wlplan demo --model`")
-    ap.add_argument("--cycles", type=int, default=15, help="horizon N")
-    ap.add_argument("--quick", action="store_true", help="N = 1: a smoke test")
-    args = ap.parse_args(argv)
-    if args.quick:
-        args.cycles = 1
+def demo_once(args, *, pythonpath: str | None = None) -> dict | None:
+    """One ``wlplan demo`` into an empty folder, in a subprocess (``pythonpath``: another
+    revision's, from ``_baseline.baseline_path``): its end to end, job graph and split,
+    and whether it wrote everything; None (after printing why) if it failed."""
     from wlplan.engine.records import JobSummary
     from wlplan.engine.results import PLOT_FILES
 
-    print(machine_line())
     env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    if pythonpath:
+        env["PYTHONPATH"] = pythonpath
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "demo"
         cmd = [sys.executable, "-m", "wlplan.engine.cli", "demo", "--out", str(out),
@@ -58,26 +59,66 @@ def main(argv=None) -> int:
         end_to_end = t1 - t0
         if proc.returncode != 0:
             print(proc.stdout[-2000:] + proc.stderr[-2000:])
-            print("check: `wlplan demo` exits 0: False")
-            return 1
+            return None
         job = JobSummary.from_json(json.loads((out / "job.json").read_text()), out / "job.json")
         written_at = (out / "job.json").stat().st_mtime  # run_job's end, near enough
         written = all((out / label / name).is_file()
                       for label in job.searches for name in ("results.json", *PLOT_FILES))
     parts = {"Python start-up and imports": written_at - job.total_wall_clock_s - t0}
+    where = "on the workers" if job.workers else "in the driver"
     names = {"prepare_s": "piles, world model, V-turn table", "ray_start_s": "Ray start",
              "workers_ready_s": "workers ready", "job_graph_s": "job graph",
-             "execution_s": "execution (simulator)", "plots_s": "plots", "writes_s": "writes"}
+             "execution_s": f"execution (simulator), {where}", "plots_s": f"plots, {where}",
+             "writes_s": "writes"}
     parts.update({names[k]: v for k, v in job.phases.items() if k in names})
     parts["the rest of run_job (job.json)"] = end_to_end - sum(parts.values()) - (t1 - written_at)
     parts["Ray's shutdown, the table, exit"] = t1 - written_at
-    print(f"wlplan demo, N = {args.cycles}, {len(job.workers)} worker(s), model {args.model}: "
-          f"end to end {end_to_end:.2f} s, job graph {job.wall_clock_s:.2f} s "
-          f"(x{end_to_end / job.wall_clock_s:.2f}; goal <= x{GOAL:g}: "
-          f"{end_to_end <= GOAL * job.wall_clock_s})")
-    for name, seconds in parts.items():
-        print(f"    {name:<34} {seconds:6.2f} s {100 * seconds / end_to_end:5.1f} %")
     ok = written and len(job.searches) == 4 and parts["the rest of run_job (job.json)"] >= 0
+    return {"end_to_end": end_to_end, "graph": job.wall_clock_s, "parts": parts, "ok": ok,
+            "workers": len(job.workers)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=None, help="as `wlplan demo --workers`")
+    ap.add_argument("--model", default="neural", help="as `wlplan demo --model`")
+    ap.add_argument("--cycles", type=int, default=15, help="horizon N")
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help="also run git revision REV's demo, in this run")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="runs per side, alternating with the baseline's")
+    ap.add_argument("--quick", action="store_true", help="N = 1: a smoke test")
+    args = ap.parse_args(argv)
+    if args.quick:
+        args.cycles = 1
+    if args.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {args.repeat}")
+    print(machine_line())
+    mine, base = [], []
+    with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
+        for _ in range(args.repeat):
+            mine.append(demo_once(args))
+            if base_path:
+                base.append(demo_once(args, pythonpath=base_path))
+                if base[-1] is not None:
+                    print(f"    baseline {args.baseline}: end to end "
+                          f"{base[-1]['end_to_end']:.2f} s, job graph {base[-1]['graph']:.2f} s")
+    if any(r is None for r in mine + base):
+        print("check: `wlplan demo` exits 0: False")
+        return 1
+    r = min(mine, key=lambda r: r["end_to_end"])
+    print(f"wlplan demo, N = {args.cycles}, {r['workers']} worker(s), model {args.model}: "
+          f"end to end {r['end_to_end']:.2f} s, job graph {r['graph']:.2f} s "
+          f"(x{r['end_to_end'] / r['graph']:.2f}; goal <= x{GOAL:g}: "
+          f"{r['end_to_end'] <= GOAL * r['graph']}){f' (best of {args.repeat})' if base else ''}")
+    for name, seconds in r["parts"].items():
+        print(f"    {name:<40} {seconds:6.2f} s {100 * seconds / r['end_to_end']:5.1f} %")
+    if base:
+        b = min(base, key=lambda r: r["end_to_end"])
+        print(f"this / baseline {args.baseline} (best of {args.repeat}): end to end "
+              f"{r['end_to_end']:.2f} / {b['end_to_end']:.2f} s = "
+              f"x{r['end_to_end'] / b['end_to_end']:.2f}")
+    ok = all(x["ok"] for x in mine + base)
     print(f"check: all 4 searches finished with results.json and plots, and the parts add up "
           f"to at most the end to end: {ok}")
     return 0 if ok else 1

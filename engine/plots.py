@@ -186,10 +186,13 @@ def _label_spots(poses: np.ndarray, r: float, near: float = 0.3) -> list:
     return out
 
 
-def _save(fig, plt, path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, bbox_inches="tight")
+def _save(fig, plt, path):
+    """Save ``fig`` as a PNG at ``path``, or into ``path`` where it is a binary file object
+    (``io.BytesIO``: a figure drawn on a worker travels back as its bytes)."""
+    if not hasattr(path, "write"):
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight", format="png")
     plt.close(fig)
     return path
 

@@ -79,12 +79,12 @@ def check_job_outputs(out: Path, labels, *, own_cache: bool) -> None:
 
 
 def save_search(folder: Path, rec, hf, result, executed, settings, *, plots: bool,
-                timings: dict | None = None) -> None:
+                pngs: dict[str, bytes] | None = None) -> None:
     """Write one finished search into ``folder``: ``rec`` (its SearchRecord) last, after
-    its heightfields (if ``settings.save_piles``) and, with ``plots``, its PNGs.
-    ``timings``, if given, gains the seconds spent drawing under ``plots_s``."""
+    its heightfields (if ``settings.save_piles``) and, with ``plots``, its PNGs: ``pngs``
+    where they were drawn already (:func:`draw_search_plots`), else drawn here."""
     if plots:  # with plots, the heightfields are always kept
-        write_search_outputs(folder, rec, hf, result, executed, settings, timings=timings)
+        write_search_outputs(folder, rec, hf, result, executed, settings, pngs=pngs)
         return
     if settings.save_piles:
         write_heightfields(folder / "piles.zarr",
@@ -108,17 +108,34 @@ def check_search_outputs(out: Path) -> None:
         raise InputError(f"{piles} exists and is not a folder (a Zarr store)")
 
 
+def draw_search_plots(rec, hf, executed, settings) -> dict[str, bytes]:
+    """The three plots of one search (``PLOT_FILES``) as PNG bytes: the pile after five
+    executed loadings, the per-cycle subtasks and the dig sequence."""
+    import io
+
+    from wlplan.engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
+
+    states = [hf] + [e.after for e in executed]
+    after = min(5, len(executed))
+    bufs = {name: io.BytesIO() for name in PLOT_FILES}
+    pile_png, cycles_png, sequence_png = bufs.values()
+    plot_pile(states[after], pile_png, region=settings.region, receiver=settings.receiver,
+              title=f"{rec.pile} after {after} loadings ({rec.strategy}, executed)")
+    plot_subtasks(rec, cycles_png)
+    plot_dig_sequence(hf, rec, sequence_png, region=settings.region,
+                      receiver=settings.receiver)
+    return {name: b.getvalue() for name, b in bufs.items()}
+
+
 def write_search_outputs(out: Path, rec, hf, result, executed, settings, *,
-                         timings: dict | None = None) -> None:
+                         pngs: dict[str, bytes] | None = None) -> None:
     """results.json (``rec``, a SearchRecord), per-cycle heightfields (Zarr) and the
-    three plots of one search.
+    three plots of one search (``pngs``, or drawn here: :func:`draw_search_plots`).
 
     All of it is made in a staging folder inside ``out`` and moved into place at the
     end, results.json last (atomically); a failure on the way puts back what was
     there, so ``out`` never holds parts of two runs. Other files in ``out`` are kept.
     """
-    from wlplan.engine.plots import plot_dig_sequence, plot_pile, plot_subtasks
-
     out = Path(out)
     check_search_outputs(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -133,17 +150,10 @@ def write_search_outputs(out: Path, rec, hf, result, executed, settings, *,
         states = [hf] + [e.after for e in executed]
         write_heightfields(new / "piles.zarr", {"predicted": result.states, "executed": states},
                            hf.origin, hf.cell)
-        after = min(5, len(executed))
-        pile_png, cycles_png, sequence_png = (new / name for name in PLOT_FILES)
-        t0 = time.perf_counter()
-        plot_pile(states[after], pile_png, region=settings.region,
-                  receiver=settings.receiver,
-                  title=f"{rec.pile} after {after} loadings ({rec.strategy}, executed)")
-        plot_subtasks(rec, cycles_png)
-        plot_dig_sequence(hf, rec, sequence_png, region=settings.region,
-                          receiver=settings.receiver)
-        if timings is not None:
-            timings["plots_s"] = timings.get("plots_s", 0.0) + time.perf_counter() - t0
+        if pngs is None:
+            pngs = draw_search_plots(rec, hf, executed, settings)
+        for name in PLOT_FILES:
+            (new / name).write_bytes(pngs[name])
         _move_in(new, old, out, ("piles.zarr", *PLOT_FILES),
                  lambda: write_json(out / "results.json", rec.to_json()))
     finally:

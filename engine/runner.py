@@ -14,7 +14,8 @@ from pathlib import Path
 from wlplan.engine import summary
 from wlplan.engine.cache import StateCache, state_hash
 from wlplan.engine.coordinator import Coordinator
-from wlplan.engine.execute import closed_loop, replay
+from wlplan.engine.execute import closed_loop
+from wlplan.engine.finish import finish, shipped
 from wlplan.engine.job import Job, job_file_text
 from wlplan.engine.loaders import load_model, vturn_table_for
 from wlplan.engine.records import SearchRecord, search_record
@@ -122,7 +123,7 @@ class _JobRun:
                             vturn_id=self.vturn.param_hash, cache=cache)
         todo = [s for s in job.searches if s.label not in reused]
         t0 = time.perf_counter()
-        records = {}
+        written: dict[str, SearchRecord] = {}  # searches of this run written so far
         try:
             with tqdm(total=sum(s.horizon for s in job.searches),
                       initial=sum(s.horizon for s in job.searches if s.label in reused),
@@ -132,18 +133,18 @@ class _JobRun:
                 done = coord.run(gens) if gens else {}
             wall = time.perf_counter() - t0
             self.phases["job_graph_s"] = wall
-            for spec in job.searches:
-                if spec.label in reused:
-                    records[spec.label] = reused[spec.label]
-                elif spec.label not in coord.failed:
-                    records[spec.label] = self._finish(spec, *done[spec.label], wall)
+            planned = [s for s in todo if s.label not in coord.failed]
+            for spec, fin in self._finished(planned, done, pool, wall):
+                written[spec.label] = self._write(spec, *done[spec.label], fin, wall)
+            records = {s.label: reused[s.label] if s.label in reused else written[s.label]
+                       for s in job.searches if s.label in reused or s.label in written}
         except KeyboardInterrupt:  # Ctrl-C, or SIGTERM through the CLI
             # What this run computed is in the cache and the rerun resumes from it, so its
             # time is part of the job's: recorded here, a resumed run chains it in
             # previous_runs and `wlplan report` counts it.
             summary.write_interrupted(self.out, job=job, reused=len(reused), coord=coord,
                                       cache=cache, pool=pool, t0=t0, t_start=self.t_start,
-                                      written={s for s in records if s not in reused})
+                                      written=set(written))
             raise
         summary.write_finished(self.out, job=job.name, records=records,
                                fresh=[records[s.label] for s in todo if s.label in records],
@@ -159,30 +160,53 @@ class _JobRun:
         return records
 
     def _phases(self) -> dict[str, float]:
-        """PHASES in order, rounded to ms; the writes are what saving took besides plots."""
-        p = dict(self.phases)
-        p["writes_s"] = p.pop("saving_s", 0.0) - p.get("plots_s", 0.0)
-        return {k: round(p[k], 3) for k in PHASES if k in p}
+        """PHASES in order, rounded to ms."""
+        return {k: round(self.phases[k], 3) for k in PHASES if k in self.phases}
 
-    def _finish(self, spec, result, counters, wall: float) -> SearchRecord:
-        """Execute a planned search (a closed-loop one executed as it went) and write it."""
-        hf = self.piles[spec.pile]
-        t0 = time.perf_counter()
-        if spec.closed_loop:
-            result, executed = result
-        else:
-            executed = replay(hf, result.cycles, self.vturn)
-        t1 = time.perf_counter()
-        self._add("execution_s", t1 - t0)
+    def _record_fields(self, spec, counters, wall: float) -> dict:
         # the search key lets a rerun reuse this result (run_job, reuse=True); the searches
         # share one job graph, so the wall-clock is the job's
-        rec = search_record(settings=spec, plan=result, executed=executed,
-                            counters=counters.as_dict(), wall_s=wall,
-                            world_model=self.model.identity, label=spec.label,
-                            search_key=self.keys[spec.label], wall_clock_s_job=wall)
-        save_search(self.out / spec.label, rec, hf, result, executed, spec,
-                    plots=self.job.plots, timings=self.phases)
-        self._add("saving_s", time.perf_counter() - t1)
+        return dict(counters=counters.as_dict(), wall_s=wall, world_model=self.model.identity,
+                    label=spec.label, search_key=self.keys[spec.label], wall_clock_s_job=wall)
+
+    def _finished(self, planned, done, pool, wall: float):
+        """Yields (spec, Finished) for every planned search in order, executed in the
+        simulator (a closed-loop one executed as it went) and drawn (``engine.finish``):
+        on the workers side by side where there are any, else here.
+
+        The phases stay wall-clock: the seconds spent here, less the caller's writes
+        (``writes_s``) in between, are split between execution and plots by their shares
+        of the time the searches took where they ran.
+        """
+        calls = []
+        for spec in planned:
+            result, counters = done[spec.label]
+            plan_, executed = result if spec.closed_loop else (result, None)
+            calls.append((self.piles[spec.pile], spec, shipped(plan_), executed,
+                          self._record_fields(spec, counters, wall), self.job.plots))
+        t0, writes0 = time.perf_counter(), self.phases.get("writes_s", 0.0)
+        if pool is None:
+            out = (finish(self.model, self.vturn, *c) for c in calls)
+        else:
+            out = pool.call_each(finish, calls)
+        exec_s = plots_s = 0.0
+        for spec, fin in zip(planned, out, strict=True):
+            exec_s, plots_s = exec_s + fin.execution_s, plots_s + fin.plots_s
+            yield spec, fin
+        spent = time.perf_counter() - t0 - (self.phases.get("writes_s", 0.0) - writes0)
+        share = exec_s / (exec_s + plots_s) if exec_s + plots_s > 0 else 1.0
+        self._add("execution_s", spent * share)
+        self._add("plots_s", spent * (1.0 - share))
+
+    def _write(self, spec, result, counters, fin, wall: float) -> SearchRecord:
+        """The results folder of one finished search (``fin``: its engine.finish.Finished)."""
+        t0 = time.perf_counter()
+        plan_ = result[0] if spec.closed_loop else result
+        rec = search_record(settings=spec, plan=plan_, executed=fin.executed,
+                            **self._record_fields(spec, counters, wall))
+        save_search(self.out / spec.label, rec, self.piles[spec.pile], plan_, fin.executed,
+                    spec, plots=self.job.plots, pngs=fin.pngs)
+        self._add("writes_s", time.perf_counter() - t0)
         return rec
 
     def _add(self, key: str, seconds: float) -> None:

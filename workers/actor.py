@@ -121,6 +121,11 @@ class EvaluationWorker:
         _release_memory()
         return patches
 
+    def call(self, fn, *args):
+        """``fn(model, vturn, *args)`` with this worker's model and table: the job's other
+        work once its searches are planned (the engine's ``engine.finish.finish``)."""
+        return fn(self.model, self.vturn, *args)
+
     def info(self) -> dict:
         ctx = ray.get_runtime_context()
         return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,

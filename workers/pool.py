@@ -363,6 +363,22 @@ class WorkerPool:
 
         return ray.get(futures)
 
+    def call_each(self, fn, calls: list[tuple]):
+        """``fn(model, vturn, *args)`` for each ``args`` of ``calls``, dealt round robin
+        over the actors (``EvaluationWorker.call``): yields the results in order, with at
+        most two calls per actor in flight, so a long list never holds every answer in
+        memory (or in the object store) at once."""
+        import ray
+
+        n = len(self.actors)
+        pending: list = []
+        for i, args in enumerate(calls):
+            pending.append(self.actors[i % n].call.remote(fn, *args))
+            if len(pending) >= 2 * n:
+                yield ray.get(pending.pop(0))
+        while pending:
+            yield ray.get(pending.pop(0))
+
     def info(self, timeout_s: float | None = None) -> list[dict]:
         """Each actor's counters (``EvaluationWorker.info``); ``timeout_s`` bounds the wait."""
         import ray

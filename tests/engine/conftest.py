@@ -11,6 +11,9 @@ def unrendered_figures(monkeypatch):
     import matplotlib.figure
 
     def save(self, fname, *args, **kwargs):
-        Path(fname).write_bytes(b"\x89PNG\r\n\x1a\n")
+        if hasattr(fname, "write"):  # a figure drawn into bytes (engine.results)
+            fname.write(b"\x89PNG\r\n\x1a\n")
+        else:
+            Path(fname).write_bytes(b"\x89PNG\r\n\x1a\n")
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", save)

@@ -12,6 +12,7 @@ from wlplan.engine import coordinator as coord_mod
 from wlplan.engine.cache import StateCache, state_hash
 from wlplan.engine.evaluators import SerialEvaluator, run
 from wlplan.engine.job import parse_job
+from wlplan.engine.results import PLOT_FILES
 from wlplan.engine.runner import run_job
 from wlplan.engine.search import plan
 from wlplan.models.pile import reference_pile
@@ -108,6 +109,24 @@ def test_ray_engine_equals_serial(tmp_path, serial, finished, ray_two_cpus, work
     for what in ("predictions", "expansions"):
         assert (sum(getattr(r, what).computed for r in records.values())
                 == sum(getattr(r, what).computed for r in local.values()))
+    # Executed on the workers (engine.finish): what one process executes.
+    for label, rec in records.items():
+        assert [c.executed for c in rec.cycles] == [c.executed for c in local[label].cycles]
+
+
+def test_plans_executed_and_drawn_on_the_workers_are_the_drivers(tmp_path, ray_two_cpus):
+    job = {"model": "oracle", "horizon": 2, "plots": True,
+           "sweep": [{"piles": [0], "strategies": ["greedy", "tree"], "depths": [2]}]}
+    here = run_job(parse_job(job), tmp_path / "here", workers=0, model=MODEL, progress=False)
+    there = run_job(parse_job(job), tmp_path / "ray", workers=2, model=MODEL, progress=False)
+    for label, rec in there.items():
+        assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
+        for name in PLOT_FILES:
+            png = (tmp_path / "ray" / label / name).read_bytes()
+            assert png.startswith(b"\x89PNG") and len(png) > 10_000, (label, name)
+            assert png == (tmp_path / "here" / label / name).read_bytes(), (label, name)
+    phases = json.loads((tmp_path / "ray" / "job.json").read_text())["phases"]
+    assert phases["plots_s"] > 0 and phases["execution_s"] > 0
 
 
 def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, finished):

@@ -36,10 +36,10 @@ def fake_plots(monkeypatch):
 
     def fake(name):
         def draw(*args, **kw):
-            path = next(a for a in args if isinstance(a, Path))
+            target = next(a for a in args if hasattr(a, "write"))  # the PNG's buffer
             if state["fail"] == name:
-                raise OSError(28, "No space left on device", str(path))
-            path.write_bytes(state["tag"] + name.encode())
+                raise OSError(28, "No space left on device", name)
+            target.write(state["tag"] + name.encode())
         return draw
 
     for name in ("plot_pile", "plot_subtasks", "plot_dig_sequence"):
