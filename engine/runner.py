@@ -185,12 +185,13 @@ class _JobRun:
             calls.append((self.piles[spec.pile], spec, shipped(plan_), executed,
                           self._record_fields(spec, counters, wall), self.job.plots))
         t0, writes0 = time.perf_counter(), self.phases.get("writes_s", 0.0)
-        if pool is None:
-            out = (finish(self.model, self.vturn, *c) for c in calls)
-        else:
-            out = pool.call_each(finish, calls)
+        # a closed-loop search without plots has nothing left to do: not worth a trip
+        remote = [pool is not None and (c[3] is None or self.job.plots) for c in calls]
+        sent = [c for c, r in zip(calls, remote, strict=True) if r]
+        answers = iter(pool.call_each(finish, sent) if sent else ())
         exec_s = plots_s = 0.0
-        for spec, fin in zip(planned, out, strict=True):
+        for spec, c, r in zip(planned, calls, remote, strict=True):
+            fin = next(answers) if r else finish(self.model, self.vturn, *c)
             exec_s, plots_s = exec_s + fin.execution_s, plots_s + fin.plots_s
             yield spec, fin
         spent = time.perf_counter() - t0 - (self.phases.get("writes_s", 0.0) - writes0)

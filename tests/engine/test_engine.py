@@ -127,6 +127,15 @@ def test_plans_executed_and_drawn_on_the_workers_are_the_drivers(tmp_path, ray_t
             assert png == (tmp_path / "here" / label / name).read_bytes(), (label, name)
     phases = json.loads((tmp_path / "ray" / "job.json").read_text())["phases"]
     assert phases["plots_s"] > 0 and phases["execution_s"] > 0
+    # without plots a closed-loop search (executed as it planned) stays in the driver,
+    # beside open-loop ones replayed on the workers
+    job = {"model": "oracle", "horizon": 2,
+           "sweep": [{"piles": [0], "strategies": ["greedy"], "closed_loop": [False, True]}]}
+    here = run_job(parse_job(job), tmp_path / "here2", workers=0, model=MODEL, progress=False)
+    there = run_job(parse_job(job), tmp_path / "ray2", workers=2, model=MODEL, progress=False)
+    assert list(there) == list(here) and len(there) == 2
+    for label, rec in there.items():
+        assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
 
 
 def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, finished):
