@@ -165,5 +165,31 @@ def _os_error(exc: OSError, args) -> str:
     return f"{name}: {why}"
 
 
+def console() -> None:
+    """The ``wlplan`` command: :func:`main`, then a quick exit.
+
+    When main returns, every output is written (synchronously, each file atomically)
+    and the embedded Ray is down. What the interpreter would still do is the exit
+    handlers (run here: logging's flush, finalizers, ≈ 0.03 s) and then unloading every
+    module, ≈ 1.1 s with torch and Ray loaded on a 2-core machine, which does nothing
+    for the user; ``os._exit`` skips it once the streams are flushed. A non-daemon
+    thread still running (none of ours is) gets the ordinary exit, which waits for it.
+    """
+    import atexit
+    import threading
+
+    code = main()
+    if any(t.is_alive() and not t.daemon and t is not threading.main_thread()
+           for t in threading.enumerate()):
+        sys.exit(code)
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe or stream: nothing more to say
+            pass
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from tests.cli import wlplan, wlplan_process
+from tests.cli import ENV, wlplan, wlplan_process
 
 
 def test_simulate_json_balances_volume():
@@ -109,3 +109,32 @@ def test_simulator_benchmark_runs(tmp_path):
     # the script's own verdict: finite, conserved, plausible loads (see _check there)
     assert check.startswith("check: soil conserved in every loading") and check.endswith(": True")
     assert ": False" not in check
+
+
+def test_the_command_exits_with_mains_code_and_waits_for_a_running_thread(tmp_path):
+    # engine.cli.console leaves with os._exit after main, unless a non-daemon thread
+    # still runs: then the ordinary exit waits for it
+    marker = tmp_path / "thread-finished"
+    code = f"""
+import sys, threading, time
+from pathlib import Path
+from wlplan.engine import cli
+
+def late():
+    time.sleep(0.5)
+    Path({str(marker)!r}).write_text("done")
+
+if sys.argv[1] == "thread":
+    threading.Thread(target=late).start()
+sys.argv = ["wlplan", "run", {str(tmp_path / "missing.toml")!r}, "--out", {str(tmp_path / "o")!r}]
+print("before", flush=False)
+cli.console()
+"""
+    for mode in ("thread", "none"):
+        marker.unlink(missing_ok=True)
+        proc = subprocess.run([sys.executable, "-c", code, mode], capture_output=True,
+                              text=True, timeout=120, env=dict(os.environ, **ENV))
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stdout.strip() == "before"  # flushed on the quick exit too
+        assert "job file not found" in proc.stderr
+        assert marker.exists() == (mode == "thread")
