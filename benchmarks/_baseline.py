@@ -15,6 +15,27 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def add_arguments(ap, *, what: str) -> None:
+    """``--baseline REV`` (also run REV on ``what``, in this run) and ``--repeat K``
+    (runs per side, alternating) on the argument parser ``ap``."""
+    ap.add_argument("--baseline", metavar="REV", default=None,
+                    help=f"also run git revision REV on {what}, in this run")
+    ap.add_argument("--repeat", type=_positive, default=1,
+                    help="runs per side, alternating with the baseline's")
+
+
+def _positive(text: str) -> int:
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
+
+
 @contextmanager
 def baseline_path(rev: str) -> Iterator[str]:
     """A PYTHONPATH under which ``wlplan`` is revision ``rev`` (checked out into a

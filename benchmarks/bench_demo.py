@@ -31,7 +31,7 @@ import time
 from contextlib import nullcontext
 from pathlib import Path
 
-from _baseline import baseline_path
+from _baseline import add_arguments, baseline_path
 from _machine import machine_line
 
 GOAL = 2.0  # end to end / job graph
@@ -83,16 +83,11 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None, help="as `wlplan demo --workers`")
     ap.add_argument("--model", default="neural", help="as `wlplan demo --model`")
     ap.add_argument("--cycles", type=int, default=15, help="horizon N")
-    ap.add_argument("--baseline", metavar="REV", default=None,
-                    help="also run git revision REV's demo, in this run")
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="runs per side, alternating with the baseline's")
+    add_arguments(ap, what="its demo")
     ap.add_argument("--quick", action="store_true", help="N = 1: a smoke test")
     args = ap.parse_args(argv)
     if args.quick:
         args.cycles = 1
-    if args.repeat < 1:
-        ap.error(f"--repeat must be >= 1, got {args.repeat}")
     print(machine_line())
     mine, base = [], []
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:

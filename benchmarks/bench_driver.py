@@ -27,7 +27,7 @@ from __future__ import annotations
 import argparse
 from contextlib import nullcontext
 
-from _baseline import baseline_path, run_protocol
+from _baseline import add_arguments, baseline_path, run_protocol
 from _machine import machine_line
 
 # The protocol, run in a fresh process by this code and by the baseline's (stdin: the
@@ -152,16 +152,11 @@ def main(argv=None) -> int:
     ap.add_argument("--horizon", type=int, default=15)
     ap.add_argument("--workers", type=int, default=2,
                     help="Ray workers (0: the job graph in the driver's process, no Ray)")
-    ap.add_argument("--baseline", metavar="REV", default=None,
-                    help="also run git revision REV on the same job, in this run")
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="runs per side, alternating with the baseline's")
+    add_arguments(ap, what="the same job")
     ap.add_argument("--quick", action="store_true", help="1 pile, d = 1, N = 2: a smoke test")
     args = ap.parse_args(argv)
     if args.quick:
         args.piles, args.depths, args.horizon, args.workers = [0], [1], 2, 0
-    if args.repeat < 1:
-        ap.error(f"--repeat must be >= 1, got {args.repeat}")
     spec = {"workers": args.workers, "job": {
         "model": "neural", "horizon": args.horizon, "save_piles": False, "plots": False,
         "sweep": [{"piles": args.piles, "strategies": ["tree"], "depths": args.depths}]}}

@@ -44,7 +44,7 @@ import time
 from contextlib import nullcontext
 from pathlib import Path
 
-from _baseline import baseline_path, run_protocol
+from _baseline import add_arguments, baseline_path, run_protocol
 from _machine import machine_line
 
 GOAL = 0.5  # this / baseline ms per computed prediction (the engine-speed issue)
@@ -227,10 +227,7 @@ def main(argv=None) -> int:
     ap.add_argument("--pile", type=int, default=3, help="the pile profiled in section 2")
     ap.add_argument("--depth", type=int, default=4)
     ap.add_argument("--horizon", type=int, default=15)
-    ap.add_argument("--baseline", metavar="REV", default=None,
-                    help="also time git revision REV on the same searches, in this run")
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="timing runs per side, alternating with the baseline's")
+    add_arguments(ap, what="the same searches")
     ap.add_argument("--json", type=Path, default=None, help="write section 1's figures here")
     ap.add_argument("--job", type=Path, nargs="*", default=[],
                     help="job.json files written by `wlplan run`")
@@ -238,8 +235,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.quick:
         args.piles, args.pile, args.depth, args.horizon = [0], 0, 1, 2
-    if args.repeat < 1:
-        ap.error(f"--repeat must be >= 1, got {args.repeat}")
 
     import torch
     from wlplan.engine.loaders import load_model

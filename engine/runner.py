@@ -178,15 +178,15 @@ class _JobRun:
         (``writes_s``) in between, are split between execution and plots by their shares
         of the time the searches took where they ran.
         """
-        calls = []
+        calls, remote = [], []
         for spec in planned:
             result, counters = done[spec.label]
             plan_, executed = result if spec.closed_loop else (result, None)
             calls.append((self.piles[spec.pile], spec, shipped(plan_), executed,
                           self._record_fields(spec, counters, wall), self.job.plots))
+            # a closed-loop search without plots has nothing left to do: not worth a trip
+            remote.append(pool is not None and (executed is None or self.job.plots))
         t0, writes0 = time.perf_counter(), self.phases.get("writes_s", 0.0)
-        # a closed-loop search without plots has nothing left to do: not worth a trip
-        remote = [pool is not None and (c[3] is None or self.job.plots) for c in calls]
         sent = [c for c, r in zip(calls, remote, strict=True) if r]
         answers = iter(pool.call_each(finish, sent) if sent else ())
         exec_s = plots_s = 0.0
