@@ -16,7 +16,11 @@
    times (each side's best run counts), and prints this / baseline. The checks
    (the script exits 1 if one fails): every pile's plan has the baseline's
    decisions (dig poses within 1e-6, actions within 1e-5), and the ratio is at
-   most 0.5 (the goal of the engine-speed issue).
+   most 0.5 (the goal of the engine-speed issue). Where REV ships other weights
+   (a world-model change), a third run times this code with REV's weights: the
+   decisions check is on that run (the code plans as REV did with REV's model),
+   its ratio is printed as the code's part, and the line says how many piles'
+   plans this model changes.
 2. For ``--pile``, in this process with timers on the functions that do the
    work: the share of a search's time in φ, ψ's encoder, ψ's descent, the
    write-back and repose correction, listup, cutouts, the V-turn look-up and
@@ -64,6 +68,9 @@ from wlplan.models.vturn_table import VTurnTable
 spec = json.load(sys.stdin)
 torch.set_num_threads(1)
 model = load_model("neural")
+if spec.get("weights"):  # another weights folder through this revision's code
+    from wlplan.models.neural import NeuralWorldModel
+    model = NeuralWorldModel.load(spec["weights"])
 table = VTurnTable.open_or_build(progress=False)
 def search(seed, horizon):
     ev = BatchedEvaluator(model, table)
@@ -245,11 +252,14 @@ def main(argv=None) -> int:
     spec = {"piles": args.piles, "depth": args.depth, "horizon": args.horizon}
     ok = True
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
-        runs, base_runs = [], []
+        runs, base_runs, cross_runs = [], [], []
         for _ in range(args.repeat):
             runs.append(run_timer(spec))
             if base_path:
                 base_runs.append(run_timer(spec, pythonpath=base_path))
+                if base_runs[-1]["model"] != model.identity:
+                    weights = Path(base_path).resolve().parent / "tree" / "models" / "weights"
+                    cross_runs.append(run_timer({**spec, "weights": str(weights)}))
     mine = min(runs, key=ms_per_prediction)
     ms = ms_per_prediction(mine)
     computed = sum(p["computed"] for p in mine["piles"])
@@ -266,8 +276,20 @@ def main(argv=None) -> int:
         print(f"baseline {args.baseline}: {ms_per_prediction(base):.3f} ms per computed "
               f"prediction, {ms_per_prediction(base, 'cpu_s'):.3f} CPU-ms ({bcomp} computed); "
               f"this / baseline = {ratio:.2f} (CPU time {cpu:.2f}; goal <= {GOAL})")
-        print(f"check: every plan has the baseline's decisions (poses 1e-6, actions 1e-5; "
-              f"{how}): {same}")
+        if cross_runs:
+            cross = min(cross_runs, key=ms_per_prediction)
+            changed = sum(not compare_plans({"piles": [a]}, {"piles": [b]})[0]
+                          for a, b in zip(mine["piles"], base["piles"], strict=True))
+            print(f"the baseline's weights ({base['model']}) through this code: "
+                  f"{ms_per_prediction(cross):.3f} ms per computed prediction, this code / "
+                  f"baseline = {ms_per_prediction(cross) / ms_per_prediction(base):.2f}; "
+                  f"this model changes the plans of {changed} of {len(mine['piles'])} piles")
+            same, how = compare_plans(cross, base)
+            print(f"check: with the baseline's weights every plan has the baseline's decisions "
+                  f"(poses 1e-6, actions 1e-5; {how}): {same}")
+        else:
+            print(f"check: every plan has the baseline's decisions (poses 1e-6, actions 1e-5; "
+                  f"{how}): {same}")
         print(f"check: this / baseline <= {GOAL}: {ratio <= GOAL}")
         ok = same and ratio <= GOAL
     if args.json:

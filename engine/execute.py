@@ -24,7 +24,7 @@ class Executed:
 
     load: np.ndarray  # [3] M kg, T s, W J of the loading
     vturn: np.ndarray  # [4] t1 s, w1 J, t2 s, w2 J (V-turn-2 with the executed load)
-    after: Heightfield  # the pile after the loading
+    after: Heightfield | None  # the pile after the loading (None once dropped, engine.finish)
 
 
 def execute(hf: Heightfield, cycle: Cycle, vturn) -> Executed:

@@ -22,7 +22,7 @@ from wlplan.engine.results import draw_search_plots
 class Finished:
     """One search executed and drawn: what its results folder gets."""
 
-    executed: list  # engine.execute.Executed per cycle
+    executed: list  # engine.execute.Executed per cycle (``after`` None when nothing writes it)
     pngs: dict[str, bytes] | None  # engine.results.PLOT_FILES -> PNG, or None without plots
     execution_s: float  # s in the simulator (0 for a closed-loop search: it ran as it planned)
     plots_s: float  # s drawing
@@ -34,7 +34,9 @@ def finish(model, vturn, hf, spec, plan, executed, record: dict, plots: bool) ->
 
     ``spec``: its ``engine.job.SearchSettings``; ``record``: the other fields of its
     ``engine.records.search_record``. ``model`` is not used: the signature is the one
-    the workers call (``workers.actor.EvaluationWorker.call``).
+    the workers call (``workers.actor.EvaluationWorker.call``). Without plots and
+    without ``spec.save_piles`` nothing writes the executed piles: they are dropped
+    (``after`` None) rather than sent back from a worker (15 × 230 KB a search).
     """
     t0 = time.perf_counter()
     if executed is None:
@@ -44,6 +46,8 @@ def finish(model, vturn, hf, spec, plan, executed, record: dict, plots: bool) ->
     if plots:
         rec = search_record(settings=spec, plan=plan, executed=executed, **record)
         pngs = draw_search_plots(rec, hf, executed, spec)
+    elif not spec.save_piles:
+        executed = [replace(e, after=None) for e in executed]
     return Finished(executed, pngs, t1 - t0, time.perf_counter() - t1)
 
 

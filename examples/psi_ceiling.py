@@ -1,6 +1,7 @@
 """What limits ψ's accuracy on the v2 simulator? (docs/world-model.md, "What limits ψ")
 
     python examples/psi_ceiling.py [--samples 10000] [--epochs 12] [--out /tmp/psi_ceiling]
+    python examples/psi_ceiling.py --curve --samples 40000
 
 Trains ψ's architecture (models.networks.Psi's encoder and head; MSE on
 standardised M, T, W, Adam, 12 epochs, no mirroring) on three datasets of
@@ -15,8 +16,12 @@ validation piles' relative errors, fresh faces and dug faces apart:
    approach ground, which the front tyres cross 2.5 m behind the edge,
    outside ψ's window, costs.
 
+With ``--curve`` it trains instead the shipped design on a fifth, two fifths and all
+of one dataset's training piles (the same validation piles): whether more data
+moves ψ's error.
+
 Each training run is a few minutes on one core; the datasets take about a
-minute each on two.
+minute per 10,000 loadings on two.
 """
 
 from __future__ import annotations
@@ -46,24 +51,31 @@ def make(path: Path, samples: int, **sim) -> None:
         simulator.simulate.__kwdefaults__["params"] = simulator.DEFAULT_PARAMS
 
 
-def fit(path: Path, window: str, epochs: int, seed: int = 0) -> dict:
-    """Validation relative errors of ψ's architecture trained on ``window`` of ``path``."""
+def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0) -> dict:
+    """Validation relative errors of ψ's architecture trained on ``window`` of ``path``
+    (on the first ``share`` of its training piles)."""
     import torch
     from torch import nn
     from wlplan.models.dataset import load
+    from wlplan.models.networks import PsiConfig
     from wlplan.models.training import relative_error, split_by_pile
 
     torch.manual_seed(seed)
     torch.set_num_threads(1)
     d = load(path)
     masks = split_by_pile(d["pile"], seed=seed, val=0.1, test=0.1)
+    if share < 1.0:
+        train_piles = np.unique(d["pile"][masks["train"]])
+        keep = train_piles[: max(1, int(round(share * len(train_piles))))]
+        masks["train"] = np.isin(d["pile"], keep)
     h = torch.from_numpy(d[window])
     side = {36: 5, 52: 7}[h.shape[1]]  # three stride-2 convolutions
-    enc = nn.Sequential(nn.Conv2d(1, 16, 5, 2, 2), nn.SiLU(), nn.Conv2d(16, 32, 3, 2, 1),
-                        nn.SiLU(), nn.Conv2d(32, 32, 3, 2, 1), nn.SiLU(), nn.Flatten(),
-                        nn.Linear(32 * side * side, 64), nn.SiLU())
-    mlp = nn.Sequential(nn.Linear(68, 128), nn.SiLU(), nn.Linear(128, 128), nn.SiLU(),
-                        nn.Linear(128, 3))
+    c, code, w = PsiConfig().channels, PsiConfig().code, PsiConfig().hidden  # the shipped sizes
+    enc = nn.Sequential(nn.Conv2d(1, c[0], 5, 2, 2), nn.SiLU(), nn.Conv2d(c[0], c[1], 3, 2, 1),
+                        nn.SiLU(), nn.Conv2d(c[1], c[2], 3, 2, 1), nn.SiLU(), nn.Flatten(),
+                        nn.Linear(c[2] * side * side, code), nn.SiLU())
+    mlp = nn.Sequential(nn.Linear(code + 4, w), nn.SiLU(), nn.Linear(w, w), nn.SiLU(),
+                        nn.Linear(w, 3))
     opt = torch.optim.Adam([*enc.parameters(), *mlp.parameters()], lr=1e-3)
     a = torch.from_numpy(d["a_load"])
     y = torch.from_numpy(d["mtw"]).float()
@@ -85,7 +97,7 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0) -> dict:
     with torch.no_grad():
         pred = (f(h[va], a[va]) * sd + mu).double().numpy()
     true, step = d["mtw"][masks["val"]], d["step"][masks["val"]]
-    out = {}
+    out = {"train_samples": int(masks["train"].sum())}
     for name, rows in (("all", step >= 0), ("fresh", step == 0), ("dug", step > 0)):
         err = relative_error(pred[rows], true[rows])
         out[name] = {"M": float(err[0]), "T": float(err[1]), "W": float(err[2])}
@@ -97,24 +109,40 @@ def main(argv=None) -> int:
     ap.add_argument("--samples", type=int, default=10_000)
     ap.add_argument("--epochs", type=int, default=12)
     ap.add_argument("--out", type=Path, default=Path("/tmp/psi_ceiling"))
+    ap.add_argument("--curve", action="store_true",
+                    help="the shipped design on growing shares of the training piles")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
+    if args.samples < 100 or args.epochs < 1:
+        ap.error("--samples must be at least 100 and --epochs at least 1")
     args.out.mkdir(parents=True, exist_ok=True)
-    base, firm = args.out / "shipped.zarr", args.out / "firm_ground.zarr"
+    base = args.out / f"shipped-{args.samples}.zarr"
+    firm = args.out / f"firm_ground-{args.samples}.zarr"
     make(base, args.samples)
+    if args.curve:
+        runs = {f"{share:.0%} of the training piles": fit(base, "h_psi", args.epochs,
+                                                         share=share)
+                for share in (0.2, 0.4, 1.0)}
+        _print(runs, args, "ψ trained on")
+        return 0
     make(firm, args.samples, traction_loose=0.65, rolling_loose=0.01, climb_share=0.0)
     runs = {"psi window (shipped)": fit(base, "h_psi", args.epochs),
             "phi window (5.2 m)": fit(base, "h_phi", args.epochs),
             "psi window, firm ground under the tyres": fit(firm, "h_psi", args.epochs)}
+    _print(runs, args, "ψ trained on")
+    return 0
+
+
+def _print(runs: dict, args, first: str) -> None:
     print(f"{args.samples} loadings per dataset, {args.epochs} epochs; relative error "
           "M / T / W on the validation piles")
-    print("| ψ trained on | all | fresh faces | dug faces |\n| --- | --- | --- | --- |")
+    print(f"| {first} | training loadings | all | fresh faces | dug faces |\n"
+          "| --- | --- | --- | --- | --- |")
     for name, r in runs.items():
         cells = [" / ".join(f"{r[k][q]:.1%}" for q in "MTW") for k in ("all", "fresh", "dug")]
-        print(f"| {name} | " + " | ".join(cells) + " |")
+        print(f"| {name} | {r['train_samples']:,} | " + " | ".join(cells) + " |")
     if args.json:
         args.json.write_text(json.dumps(runs, indent=1))
-    return 0
 
 
 if __name__ == "__main__":

@@ -34,9 +34,9 @@ class PhiConfig:
 class PsiConfig:
     """Sizes of ψ: encoder channels, code length, MLP width and depth."""
 
-    channels: tuple[int, int, int] = (16, 32, 32)
+    channels: tuple[int, int, int] = (8, 16, 16)
     code: int = 64
-    hidden: int = 128
+    hidden: int = 32
     layers: int = 2  # hidden layers of the MLP head
     n: int = 36  # window cells per side
     h_scale: float = 1.0  # m

@@ -47,7 +47,7 @@ class TrainConfig:
     val_fraction: float = 0.1  # of the piles
     test_fraction: float = 0.1  # of the piles
     epochs_psi: int = 30  # upper bound; early stopping usually ends sooner
-    epochs_phi: int = 10
+    epochs_phi: int = 20
     patience: int = 4  # epochs without a better validation loss before stopping
     batch: int = 64
     lr: float = 1e-3  # Adam, decayed by cosine to 5 % over the epoch bound
@@ -181,9 +181,7 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
     from wlplan.models.dataset import load
 
     check_out(cfg.out)
-    torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
-    rng = np.random.default_rng(cfg.seed)
     d = load(cfg.data)
     masks = split_by_pile(d["pile"], seed=cfg.seed, val=cfg.val_fraction, test=cfg.test_fraction)
     tr = masks["train"]
@@ -192,6 +190,7 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
     y = torch.from_numpy(d["mtw"]).float()
     dh = torch.from_numpy(d["h_phi_after"] - d["h_phi"])
 
+    rng = _seed(cfg.seed, None)
     psi = Psi(cfg.psi)
     psi.y_mean.copy_(y[tr].mean(0))
     psi.y_std.copy_(y[tr].std(0).clamp_min(1e-6))
@@ -199,6 +198,7 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
     psi_fit = _fit(psi, _psi_loss, (h_psi, a, y), masks, cfg, cfg.epochs_psi, rng, log,
                    name="psi")
 
+    rng = _seed(cfg.seed, 1)
     phi = Phi(cfg.phi)
     phi.delta_scale.fill_(float(dh[tr].std().clamp_min(1e-4)))
 
@@ -226,6 +226,17 @@ def train(cfg: TrainConfig, *, log=print) -> dict:
     }
     save(cfg.out, phi, psi, report, log=run_log)
     return report
+
+
+def _seed(seed: int, net: int | None) -> np.random.Generator:
+    """Seed torch (the initialisation) and return the batch-order generator of one network:
+    ψ's (``net`` None: ``seed`` itself) or φ's (``net`` 1), so that each network's training
+    depends on the seed, the data and its own settings only, not on the other's."""
+    if net is None:
+        torch.manual_seed(seed)
+        return np.random.default_rng(seed)
+    torch.manual_seed(int(np.random.SeedSequence([seed, net]).generate_state(1)[0]))
+    return np.random.default_rng([seed, net])
 
 
 def dataset_attrs(path) -> dict:

@@ -33,3 +33,22 @@ def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
     ms = float(r.stdout.split("ideal = 1000 computed x ")[1].split(" ms")[0])
     ratio = float(r.stdout.split("job graph / ideal = ")[1].split()[0])
     assert ratio == pytest.approx(10.0 / (1000 * ms / 1e3 / 2), rel=5e-3)  # both printed rounded
+
+
+def test_floor_benchmark_checks_a_model_change_through_the_baselines_weights():
+    """Against 5eb9797 (the weights before ψ was resized) the decisions check runs this code
+    with the baseline's weights, and the line names how many piles the new model changes."""
+    have = subprocess.run(["git", "-C", str(ROOT), "cat-file", "-e", "5eb9797^{commit}"],
+                          capture_output=True, check=False)
+    if have.returncode != 0:
+        pytest.skip("5eb9797 is not in this clone's history (a shallow clone)")
+    r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_floor.py"), "--quick",
+                        "--baseline", "5eb9797"], capture_output=True, text=True, timeout=600,
+                       cwd=ROOT)
+    assert "Traceback" not in r.stderr, r.stderr
+    assert "the baseline's weights (neural-a1c0499a2b91b076) through this code:" in r.stdout
+    assert "this model changes the plans of " in r.stdout
+    assert ("check: with the baseline's weights every plan has the baseline's decisions "
+            in r.stdout)
+    line = next(s for s in r.stdout.splitlines() if s.startswith("check: with the baseline's"))
+    assert line.endswith(": True"), r.stdout

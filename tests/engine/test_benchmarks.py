@@ -147,3 +147,30 @@ def test_vturn_ceiling_shipped_search_is_the_direct_model():
     assert tw == [direct.t1, direct.w1, direct.t2, direct.w2]
     # the thorough search never ends above the shipped one's optimum here
     assert (mod.branches(pose, "thorough")[:, :, 0].min(1) <= got[:, :, 0].min(1)).all()
+
+
+def test_psi_reach_example_groups_every_loading_once(tmp_path):
+    """docs/world-model.md's reach table: on one pile, 5 fresh and 45 dug loadings, each in
+    exactly one reach group, with the executed M and ψ's error of the loadings in it."""
+    import json
+
+    import numpy as np
+
+    mod = _example("psi_reach")
+    rows = np.array([(0, 3.5, 4000.0, 4100.0), (2, 2.0, 2000.0, 3000.0),
+                     (3, 6.0, 1000.0, 1500.0), (4, 3.5, 4000.0, 3900.0)])
+    got = mod.table(rows)
+    assert got["fresh"]["n"] == 1 and got["dug"]["n"] == 3
+    dug = got["dug"]["groups"]
+    assert abs(dug["all"]["psi_m"] - (1000 + 500 + 100) / 3 / (7000 / 3)) < 1e-12
+    assert abs(sum(g["share"] for k, g in dug.items() if k != "all") - 1.0) < 1e-12
+    assert dug[mod.BIN_NAMES[0]]["psi_m"] == 0.5 and dug[mod.BIN_NAMES[3]]["m_mean"] == 1000.0
+    out = tmp_path / "reach.json"
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0")
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "psi_reach.py"), "--piles", "1",
+                        "--json", str(out)], capture_output=True, text=True, timeout=600, env=env)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(out.read_text())
+    assert got["fresh"]["n"] == 5 and got["dug"]["n"] == 45
+    assert abs(sum(g["share"] for k, g in got["dug"]["groups"].items() if k != "all") - 1) < 1e-9
+    assert 0 < got["dug"]["groups"]["all"]["psi_m"] < 1

@@ -138,6 +138,19 @@ def test_plans_executed_and_drawn_on_the_workers_are_the_drivers(tmp_path, ray_t
         assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
 
 
+def test_finish_drops_the_executed_piles_only_when_nothing_writes_them(serial, table):
+    from wlplan.engine.finish import finish
+
+    # with plots the piles are drawn (the PNG test above); without, only save_piles keeps them
+    for save_piles in (False, True):
+        spec = parse_job({**JOB, "save_piles": save_piles}).searches[0]
+        plan_ = serial[spec.label]
+        fin = finish(MODEL, table, spec.pile.load(), spec, plan_, None, {}, False)
+        assert fin.pngs is None and len(fin.executed) == len(plan_.cycles) == 2
+        assert all((e.after is not None) == save_piles for e in fin.executed)
+        assert all(e.load[0] > 0 for e in fin.executed)
+
+
 def test_rerun_computes_nothing_and_gives_the_same_results(tmp_path, finished):
     first = _copy(finished, tmp_path / "a")
     # a new results folder on the first run's cache: every search is replayed from it

@@ -13,7 +13,7 @@ from wlplan.models.errors import InputError
 from wlplan.models.neural import NeuralWorldModel
 from wlplan.models.training import TrainConfig, load_networks, save, train
 
-SHIPPED_IDENTITY = "neural-a1c0499a2b91b076"
+SHIPPED_IDENTITY = "neural-2af3ecf77669e22e"
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +51,17 @@ def test_same_seed_gives_the_same_identity(data, weights, tmp_path):
     assert log["out"] == str(out) and set(log["seconds"]) == {"psi", "phi"}
     text = (out / "world_model.json").read_text()
     assert str(out) not in text and "seconds" not in text
+
+
+def test_phi_is_trained_the_same_whatever_psis_settings(data, weights, tmp_path):
+    from wlplan.models.networks import PsiConfig
+
+    out = tmp_path / "small-psi"
+    train(_cfg(data, out, psi=PsiConfig(hidden=16)), log=lambda s: None)
+    phi, psi = (torch.load(out / f, weights_only=True) for f in ("phi.pt", "psi.pt"))
+    phi0, psi0 = (torch.load(weights / f, weights_only=True) for f in ("phi.pt", "psi.pt"))
+    assert phi.keys() == phi0.keys() and all(torch.equal(phi[k], phi0[k]) for k in phi)
+    assert psi["mlp.0.weight"].shape != psi0["mlp.0.weight"].shape
 
 
 def test_a_failed_save_leaves_the_old_folder(weights, tmp_path, monkeypatch):
