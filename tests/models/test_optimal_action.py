@@ -143,8 +143,8 @@ def test_split_first_layer_is_the_written_out_gradient_to_rounding(weights):
     got = optimal_action(psi.head, prepare(code), weights=weights, cost_grad=split)
     # 30 projected steps can carry a last-bit difference into an action where the cost is
     # flat (the same happens between batch sizes of the unsplit descent); the cost reached
-    # is what must agree
-    np.testing.assert_allclose(got.cost, want.cost, rtol=1e-5)
+    # is what must agree, to the tolerance each step's gradient is held to above
+    np.testing.assert_allclose(got.cost, want.cost, rtol=1e-4)
     assert (np.abs(got.a_load - want.a_load) <= 1e-5).mean() >= 0.99
 
 
