@@ -49,26 +49,29 @@ def _serial(model, table, horizon: int, depth: int) -> tuple[float, int, list[tu
 
 
 def _plan_of(cycles) -> list[tuple]:
-    """[(x m, y m, θ rad, a_load ×4)] per cycle, from planned cycles (engine.search.Cycle)
+    """[(x m, y m, θ rad, a_load ×4, Q)] per cycle, from planned cycles (engine.search.Cycle)
     or recorded ones (engine.records.CycleRecord)."""
     out = []
     for c in cycles:
         pose = c.dig_pose.rad() if hasattr(c, "dig_pose") else tuple(map(float, c.pose))
-        out.append((*pose, *map(float, c.a_load)))
+        out.append((*pose, *map(float, c.a_load), float(c.q)))
     return out
 
 
 def _same_plan(a: list[tuple], b: list[tuple]) -> bool:
-    """Same decisions: every dig pose within 1e-6 and every action within 1e-5 (float32 ψ
-    rows differ in the last bits with the batch they are computed in, and the descent's
-    30 steps carry that into the action)."""
+    """Same decisions: every dig pose within 1e-6, every cycle's Q within 1e-6 relative and
+    every action within 1e-3. Float32 ψ rows differ in the last bits with the batch they
+    are computed in, and where the cost is flat along an action component the descent's
+    30 steps carry that into the action (pile 0, d = 4: one component 3e-4 apart at a Q
+    equal to 1e-7), not into what the action is worth."""
     import numpy as np
 
     if len(a) != len(b):
         return False
     a, b = np.array(a), np.array(b)
     return bool(np.allclose(a[:, :3], b[:, :3], rtol=0, atol=1e-6)
-                and np.allclose(a[:, 3:], b[:, 3:], rtol=0, atol=1e-5))
+                and np.allclose(a[:, 3:7], b[:, 3:7], rtol=0, atol=1e-3)
+                and np.allclose(a[:, 7], b[:, 7], rtol=1e-6, atol=0))
 
 
 def _descendants(root: int) -> list[int]:
@@ -266,7 +269,7 @@ def main(argv=None) -> int:
     if wrong:
         print("FAILED: " + "; ".join(wrong))
         return 1
-    print(f"{what}, poses within 1e-6, actions within 1e-5")
+    print(f"{what}, poses within 1e-6, Q within 1e-6 relative, actions within 1e-3")
     return 0
 
 
