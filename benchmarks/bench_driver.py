@@ -17,15 +17,17 @@ is the thin-coordinator figure of the engine-speed issue.
 
 ``--baseline REV`` runs the same protocol with git revision REV (a temporary ``git
 worktree`` imported ahead of the installed package), alternating with this code
-``--repeat`` times. Checks (the script exits 1 if one fails): every search's plan
-equals the baseline's (dig poses within 1e-6, actions within 1e-5) and the replay
-computes no prediction.
+``--repeat`` times; this code then runs with REV's world-model weights, so that both
+sides plan the same job with the same model and what differs is the coordinator.
+Checks (the script exits 1 if one fails): every search's plan equals the baseline's
+(dig poses within 1e-6, actions within 1e-5) and the replay computes no prediction.
 """
 
 from __future__ import annotations
 
 import argparse
 from contextlib import nullcontext
+from pathlib import Path
 
 from _baseline import add_arguments, baseline_path, run_protocol
 from _machine import machine_line
@@ -89,6 +91,9 @@ def timed_run(self, searches):
 coordinator.Coordinator.run = timed_run
 spec = json.loads(sys.stdin.read())
 model = load_model("neural")
+if spec.get("weights"):  # another weights folder through this revision's code
+    from wlplan.models.neural import NeuralWorldModel
+    model = NeuralWorldModel.load(spec["weights"])
 with tempfile.TemporaryDirectory() as tmp:
     out = Path(tmp) / "out"
     recs = run_job(parse_job(spec["job"]), out, workers=spec["workers"], model=model,
@@ -165,6 +170,8 @@ def main(argv=None) -> int:
           f"{args.workers} worker(s), into a fresh folder, then replayed through its cache")
     mine, base = [], []
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
+        if base_path:  # the baseline's model through this code
+            spec["weights"] = str(Path(base_path).resolve().parent / "tree" / "models" / "weights")
         for _ in range(args.repeat):
             mine.append(run_once(spec))
             print(_line("this code", mine[-1]))
@@ -188,8 +195,8 @@ def main(argv=None) -> int:
               f"{best(mine, 'store_bytes') / best(base, 'store_bytes'):.2f}, replay "
               f"{best(mine, 'replay_s') / best(base, 'replay_s'):.2f}")
         same = all(same_plans(m["plans"], b["plans"]) for m, b in zip(mine, base, strict=True))
-        print(f"check: every plan has the baseline's decisions (poses 1e-6, actions 1e-5): "
-              f"{same}")
+        print(f"check: every plan has the baseline's decisions (poses 1e-6, actions 1e-5; "
+              f"both with model {base[0]['model']}): {same}")
         ok &= same
     return 0 if ok else 1
 
