@@ -56,6 +56,12 @@ def baseline_path(rev: str) -> Iterator[str]:
                            capture_output=True, check=False)
 
 
+def baseline_weights(pythonpath: str) -> Path:
+    """The shipped world-model weights folder of the revision :func:`baseline_path` gave
+    ``pythonpath`` for."""
+    return Path(pythonpath).resolve().parent / "tree" / "models" / "weights"
+
+
 def run_protocol(code: str, spec: dict, *, pythonpath: str | None = None) -> dict:
     """``code`` run by a fresh interpreter with ``spec`` as JSON on stdin; its last line of
     stdout, as JSON. ``pythonpath`` (from :func:`baseline_path`) puts another ``wlplan``

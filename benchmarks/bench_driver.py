@@ -27,9 +27,8 @@ from __future__ import annotations
 
 import argparse
 from contextlib import nullcontext
-from pathlib import Path
 
-from _baseline import add_arguments, baseline_path, run_protocol
+from _baseline import add_arguments, baseline_path, baseline_weights, run_protocol
 from _machine import machine_line
 
 # The protocol, run in a fresh process by this code and by the baseline's (stdin: the
@@ -171,7 +170,7 @@ def main(argv=None) -> int:
     mine, base = [], []
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
         if base_path:  # the baseline's model through this code
-            spec["weights"] = str(Path(base_path).resolve().parent / "tree" / "models" / "weights")
+            spec["weights"] = str(baseline_weights(base_path))
         for _ in range(args.repeat):
             mine.append(run_once(spec))
             print(_line("this code", mine[-1]))

@@ -48,7 +48,7 @@ import time
 from contextlib import nullcontext
 from pathlib import Path
 
-from _baseline import add_arguments, baseline_path, run_protocol
+from _baseline import add_arguments, baseline_path, baseline_weights, run_protocol
 from _machine import machine_line
 
 GOAL = 0.5  # this / baseline ms per computed prediction (the engine-speed issue)
@@ -258,8 +258,8 @@ def main(argv=None) -> int:
             if base_path:
                 base_runs.append(run_timer(spec, pythonpath=base_path))
                 if base_runs[-1]["model"] != model.identity:
-                    weights = Path(base_path).resolve().parent / "tree" / "models" / "weights"
-                    cross_runs.append(run_timer({**spec, "weights": str(weights)}))
+                    weights = str(baseline_weights(base_path))
+                    cross_runs.append(run_timer({**spec, "weights": weights}))
     mine = min(runs, key=ms_per_prediction)
     ms = ms_per_prediction(mine)
     computed = sum(p["computed"] for p in mine["piles"])

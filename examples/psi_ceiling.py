@@ -55,9 +55,8 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0)
     """Validation relative errors of ψ's architecture trained on ``window`` of ``path``
     (on the first ``share`` of its training piles)."""
     import torch
-    from torch import nn
     from wlplan.models.dataset import load
-    from wlplan.models.networks import PsiConfig
+    from wlplan.models.networks import Psi, PsiConfig
     from wlplan.models.training import relative_error, split_by_pile
 
     torch.manual_seed(seed)
@@ -69,21 +68,15 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0)
         keep = train_piles[: max(1, int(round(share * len(train_piles))))]
         masks["train"] = np.isin(d["pile"], keep)
     h = torch.from_numpy(d[window])
-    side = {36: 5, 52: 7}[h.shape[1]]  # three stride-2 convolutions
-    c, code, w = PsiConfig().channels, PsiConfig().code, PsiConfig().hidden  # the shipped sizes
-    enc = nn.Sequential(nn.Conv2d(1, c[0], 5, 2, 2), nn.SiLU(), nn.Conv2d(c[0], c[1], 3, 2, 1),
-                        nn.SiLU(), nn.Conv2d(c[1], c[2], 3, 2, 1), nn.SiLU(), nn.Flatten(),
-                        nn.Linear(c[2] * side * side, code), nn.SiLU())
-    mlp = nn.Sequential(nn.Linear(code + 4, w), nn.SiLU(), nn.Linear(w, w), nn.SiLU(),
-                        nn.Linear(w, 3))
-    opt = torch.optim.Adam([*enc.parameters(), *mlp.parameters()], lr=1e-3)
+    psi = Psi(PsiConfig(n=h.shape[1]))  # the shipped sizes, on this window
+    opt = torch.optim.Adam(psi.parameters(), lr=1e-3)
     a = torch.from_numpy(d["a_load"])
     y = torch.from_numpy(d["mtw"]).float()
     tr, va = (torch.from_numpy(masks[k]) for k in ("train", "val"))
     mu, sd = y[tr].mean(0), y[tr].std(0)
 
     def f(hh, aa):
-        return mlp(torch.cat([enc(hh[:, None]), 2 * aa - 1], 1))
+        return psi.head_standard(psi.encode(hh), aa)
 
     ht, at, yt = h[tr], a[tr], (y[tr] - mu) / sd
     rng = np.random.default_rng(seed)

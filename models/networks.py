@@ -104,11 +104,12 @@ class Psi(nn.Module):
         super().__init__()
         self.cfg = cfg
         c = cfg.channels
+        side = -(-cfg.n // 8)  # three stride-2 convolutions: 36 → 18 → 9 → 5
         self.encoder = nn.Sequential(
-            nn.Conv2d(1, c[0], 5, stride=2, padding=2), nn.SiLU(),  # 36 → 18
-            nn.Conv2d(c[0], c[1], 3, stride=2, padding=1), nn.SiLU(),  # 18 → 9
-            nn.Conv2d(c[1], c[2], 3, stride=2, padding=1), nn.SiLU(),  # 9 → 5
-            nn.Flatten(), nn.Linear(c[2] * 25, cfg.code), nn.SiLU(),
+            nn.Conv2d(1, c[0], 5, stride=2, padding=2), nn.SiLU(),
+            nn.Conv2d(c[0], c[1], 3, stride=2, padding=1), nn.SiLU(),
+            nn.Conv2d(c[1], c[2], 3, stride=2, padding=1), nn.SiLU(),
+            nn.Flatten(), nn.Linear(c[2] * side * side, cfg.code), nn.SiLU(),
         )
         layers, width = [], cfg.code + 4
         for _ in range(cfg.layers):
