@@ -7,7 +7,6 @@ read back instead of run, ``engine.reuse``; the run's ``job.json``, ``engine.sum
 from __future__ import annotations
 
 import os
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,19 +57,8 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
 
         # before the V-turn table, which a non-default receiver builds into OUT/
         check_reachable(address)
-    # A store given with --cache, or OUT's own from an earlier run, is opened (and refused
-    # if damaged, not a cache or another version's) before anything is started or written;
-    # a new default one is made in OUT below.
-    if cache_path is None and (out / "cache.zarr").exists():
-        cache_path = out / "cache.zarr"
-    cache = StateCache(cache_path) if cache_path is not None else None
-    # With nothing in OUT to reuse, the run needs Ray: the embedded one starts here
-    # while a thread loads the world model and the V-turn table (Ray's start is mostly
-    # its own processes starting; the loading mostly reads and unpacks files).
-    early = workers != 0 and address is None and not (
-        reuse and any((out / s.label / "results.json").exists() for s in job.searches))
-    model, vturn, ray_start_s = _load_under_ray_start(job, out, model, progress=progress,
-                                                      start_ray=early, workers=workers)
+    model = model if model is not None else load_model(job.model)
+    vturn = vturn_table_for(job.searches[0], out / "vturn_cache", progress=progress)
     keys = {s.label: search_key(s, piles[s.pile], model.identity, vturn.param_hash,
                                 plots=job.plots)
             for s in job.searches}
@@ -79,7 +67,13 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         if (rec := finished(out, s, keys[s.label], plots=job.plots)) is not None}
     if len(reused) == len(job.searches) and address is None:  # nothing to run: no Ray
         workers = 0
-    phases = {"prepare_s": time.perf_counter() - t_start - ray_start_s}
+    # A store given with --cache, or OUT's own from an earlier run, is opened (and refused
+    # if damaged, not a cache or another version's) before anything is started or written;
+    # a new default one is made in OUT below.
+    if cache_path is None and (out / "cache.zarr").exists():
+        cache_path = out / "cache.zarr"
+    cache = StateCache(cache_path) if cache_path is not None else None
+    phases = {"prepare_s": time.perf_counter() - t_start}
     if workers == 0:
         backend, pool = LocalBackend(model, vturn), None
     else:  # before anything is written: an unreachable cluster leaves no trace
@@ -88,8 +82,6 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         pool = WorkerPool(model, vturn, workers=workers, address=address)
         backend = RayBackend(pool, state_hash)
         phases.update(pool.startup)
-    if pool is not None or ray_start_s:
-        phases["ray_start_s"] = phases.get("ray_start_s", 0.0) + ray_start_s
     out.mkdir(parents=True, exist_ok=True)
     write_text(out / "job.toml", job_file_text(job))  # the folder alone reruns the job
     cache = cache if cache is not None else StateCache(out / "cache.zarr")
@@ -101,41 +93,9 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
             pool.shutdown()
 
 
-def _load_under_ray_start(job: Job, out: Path, model, *, progress: bool, start_ray: bool,
-                          workers: int | None) -> tuple[object, object, float]:
-    """(world model, V-turn table, seconds of Ray's start): the two loaded in a thread
-    while this one starts the embedded Ray (``start_ray``), else loaded here."""
-    def load():
-        m = model if model is not None else load_model(job.model)
-        return m, vturn_table_for(job.searches[0], out / "vturn_cache", progress=progress)
-
-    if not start_ray:
-        return (*load(), 0.0)
-    from concurrent.futures import ThreadPoolExecutor
-
-    from wlplan.workers.pool import init_ray
-
-    ray = sys.modules.get("ray")
-    was_up = ray is not None and ray.is_initialized()  # a caller's Ray: not ours to stop
-    with ThreadPoolExecutor(1, thread_name_prefix="wlplan-load") as ex:
-        loading = ex.submit(load)
-        t0 = time.perf_counter()
-        try:
-            init_ray(workers=workers)
-            seconds = time.perf_counter() - t0
-            return (*loading.result(), seconds)
-        except BaseException:
-            if not was_up:  # a model or table that fails to load: our Ray goes with the run
-                import ray
-
-                ray.shutdown()
-            raise
-
-
 # The parts of a run, in order (job.json "phases", seconds): validating and loading the
-# piles, model and V-turn table (in the wall-clock left over once Ray is up, where the
-# two overlap); starting (or joining) Ray; until every worker is ready; the job graph;
-# replaying the plans in the simulator; drawing; writing results.
+# piles, model and V-turn table; starting (or joining) Ray; until every worker is ready;
+# the job graph; replaying the plans in the simulator; drawing; writing results.
 PHASES = ("prepare_s", "ray_start_s", "workers_ready_s", "job_graph_s", "execution_s",
           "plots_s", "writes_s")
 
