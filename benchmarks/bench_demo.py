@@ -78,6 +78,38 @@ def demo_once(args, *, pythonpath: str | None = None) -> dict | None:
             "workers": len(job.workers)}
 
 
+RAY_FLOOR = """
+import json, sys, time
+t0 = time.perf_counter()
+from wlplan.workers.pool import init_ray
+init_ray(workers={workers})
+import ray
+t1 = time.perf_counter()
+
+@ray.remote(num_cpus=1)
+class Bare:
+    def __init__(self):
+        import wlplan.workers.actor  # noqa: F401 - what a worker imports (torch with it)
+    def ping(self):
+        return 1
+
+ray.get([a.ping.remote() for a in [Bare.remote() for _ in range({workers})]])
+t2 = time.perf_counter()
+ray.shutdown()
+t3 = time.perf_counter()
+print(json.dumps({{"start": t1 - t0, "actors": t2 - t1, "shutdown": t3 - t2}}))
+"""
+
+
+def ray_floor(workers: int) -> dict:
+    """Seconds of the embedded Ray's start (its import included), ``workers`` bare actors
+    importing the workers' code until they answer, and Ray's shutdown, in a subprocess."""
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    proc = subprocess.run([sys.executable, "-c", RAY_FLOOR.format(workers=workers)],
+                          capture_output=True, text=True, env=env, check=True)
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=None, help="as `wlplan demo --workers`")
@@ -89,10 +121,12 @@ def main(argv=None) -> int:
     if args.quick:
         args.cycles = 1
     print(machine_line())
-    mine, base = [], []
+    mine, base, floors = [], [], []
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
         for _ in range(args.repeat):
             mine.append(demo_once(args))
+            if mine[-1] is not None and mine[-1]["workers"]:
+                floors.append(ray_floor(mine[-1]["workers"]))
             if base_path:
                 base.append(demo_once(args, pythonpath=base_path))
                 if base[-1] is not None:
@@ -108,6 +142,13 @@ def main(argv=None) -> int:
           f"{r['end_to_end'] <= GOAL * r['graph']}){f' (best of {args.repeat})' if base else ''}")
     for name, seconds in r["parts"].items():
         print(f"    {name:<40} {seconds:6.2f} s {100 * seconds / r['end_to_end']:5.1f} %")
+    if floors:
+        f = min(floors, key=lambda f: sum(f.values()))
+        total = sum(f.values())
+        print(f"Ray's own floor, {r['workers']} bare actor(s) (best of {len(floors)}): start "
+              f"{f['start']:.2f} s, actors importing the workers' code {f['actors']:.2f} s, "
+              f"shutdown {f['shutdown']:.2f} s: {total:.2f} s = x{total / r['graph']:.2f} "
+              "of the job graph")
     if base:
         b = min(base, key=lambda r: r["end_to_end"])
         print(f"this / baseline {args.baseline} (best of {args.repeat}): end to end "

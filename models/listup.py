@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
 import numpy as np
-from scipy.ndimage import gaussian_filter1d
+from scipy.ndimage import correlate1d
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.scenario import DIG_REGION, Region
 
@@ -27,38 +28,64 @@ def pile_edge(hf: Heightfield, *, edge_height: float = EDGE_HEIGHT) -> np.ndarra
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
         return np.zeros((0, 2))
-    c = max(contours, key=cv2.contourArea)[:, 0, :].astype(np.float64)  # [K, 2] (col, row)
+    c = contours[0] if len(contours) == 1 else max(contours, key=cv2.contourArea)
     if len(c) < 3:
         return np.zeros((0, 2))
-    # Row index grows with y, so (col, row) maps to world (x, y) without a flip.
-    xy = np.asarray(hf.origin) + hf.cell * c
-    area2 = np.sum(xy[:, 0] * np.roll(xy[:, 1], -1) - np.roll(xy[:, 0], -1) * xy[:, 1])
-    if area2 < 0:
-        xy = np.concatenate([xy[:1], xy[:0:-1]])  # CW -> CCW, keeping the start point
-    return _resample_closed(xy, _STEP)
+    # Row index grows with y, so (col, row) maps to world (x, y) without a flip. The
+    # polyline closed by its first point: shoelace area, then the arc length.
+    closed = np.empty((len(c) + 1, 2))
+    np.multiply(c[:, 0, :], hf.cell, out=closed[:-1])
+    closed[:-1] += np.asarray(hf.origin)
+    closed[-1] = closed[0]
+    x, y = closed[:, 0], closed[:, 1]
+    area2 = np.sum(x[:-1] * y[1:] - x[1:] * y[:-1])
+    if area2 < 0:  # CW -> CCW, keeping the start point
+        closed[1:-1] = closed[-2:0:-1].copy()
+    return _resample_closed(closed, _STEP)
 
 
-def _resample_closed(xy: np.ndarray, step: float) -> np.ndarray:
-    closed = np.vstack([xy, xy[:1]])
-    seg = np.hypot(*np.diff(closed, axis=0).T)
-    s = np.concatenate([[0.0], np.cumsum(seg)])
+def _resample_closed(closed: np.ndarray, step: float) -> np.ndarray:
+    """A closed polyline [K + 1, 2] (last point = first) resampled at ``step`` arc length,
+    [n, 2] (the closing point not repeated)."""
+    d = closed[1:] - closed[:-1]
+    s = np.empty(len(closed))
+    s[0] = 0.0
+    np.cumsum(np.hypot(d[:, 0], d[:, 1]), out=s[1:])
     n = max(3, int(s[-1] / step))
     t = np.arange(n) * (s[-1] / n)
-    return np.column_stack([np.interp(t, s, closed[:, 0]), np.interp(t, s, closed[:, 1])])
+    out = np.empty((n, 2))
+    out[:, 0] = np.interp(t, s, closed[:, 0])
+    out[:, 1] = np.interp(t, s, closed[:, 1])
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _smoothing_weights(sigma: float) -> np.ndarray:
+    """The correlation weights ``gaussian_filter1d(·, sigma)`` applies (truncate 4)."""
+    from scipy.ndimage._filters import _gaussian_kernel1d
+
+    return np.ascontiguousarray(_gaussian_kernel1d(sigma, 0, int(4.0 * sigma + 0.5))[::-1])
+
+
+def _smoothed(edge: np.ndarray, smoothing: float) -> np.ndarray:
+    """x and y of an edge polyline [K, 2] smoothed along it, [2, K]: one call, since
+    scipy filters each line on its own, equal to ``gaussian_filter1d(edge.T, σ, axis=1,
+    mode="wrap")`` with σ = ``smoothing`` / 0.1 m, bit for bit (tested)."""
+    return correlate1d(edge.T, _smoothing_weights(smoothing / _STEP), axis=1, mode="wrap")
 
 
 def edge_headings(edge: np.ndarray, *, smoothing: float = EDGE_SMOOTHING) -> np.ndarray:
     """Heading [K] rad of the inward normal of a CCW edge polyline [K, 2] (smoothed)."""
-    sigma = smoothing / _STEP
-    # x and y smoothed in one call: scipy filters each line on its own, so this is the
-    # two separate filters' result
-    sxy = gaussian_filter1d(edge.T, sigma, axis=1, mode="wrap")
-    t = np.empty_like(sxy)
-    t[:, 1:-1] = sxy[:, 2:] - sxy[:, :-2]
-    t[:, 0] = sxy[:, 1] - sxy[:, -1]
-    t[:, -1] = sxy[:, 0] - sxy[:, -2]
+    return _headings_at(_smoothed(edge, smoothing), np.arange(len(edge)))
+
+
+def _headings_at(sxy: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """Inward-normal headings [len(idx)] rad at samples ``idx`` of a smoothed CCW edge
+    ``sxy`` [2, K]: the central difference of the neighbours, cyclic."""
+    k = sxy.shape[1]
+    nxt, prv = (idx + 1) % k, (idx - 1) % k
     # For a counter-clockwise boundary the interior lies to the left of the tangent.
-    return np.arctan2(t[1], t[0]) + math.pi / 2
+    return np.arctan2(sxy[1, nxt] - sxy[1, prv], sxy[0, nxt] - sxy[0, prv]) + math.pi / 2
 
 
 def listup(
@@ -80,19 +107,22 @@ def listup(
     edge = pile_edge(hf, edge_height=edge_height)
     if len(edge) == 0:
         return np.zeros((0, 3))
-    heading = edge_headings(edge, smoothing=smoothing)
     inside = (
         np.ones(len(edge), bool) if region is None else region.contains(edge[:, 0], edge[:, 1])
     )
-    poses = []
+    picks = []
     for run in _runs(inside):
         length = len(run) * _STEP
         n = max(1, int(math.floor(length / spacing + 1e-9)))
         offsets = (length - (n - 1) * spacing) / 2 + spacing * np.arange(n)
-        idx = run[np.minimum((offsets / _STEP).astype(int), len(run) - 1)]
-        poses.extend(zip(edge[idx, 0], edge[idx, 1], heading[idx], strict=True))
-    out = np.array(poses, dtype=np.float64).reshape(-1, 3)
-    out[:, 2] = np.angle(np.exp(1j * out[:, 2]))
+        picks.append(run[np.minimum((offsets / _STEP).astype(int), len(run) - 1)])
+    if not picks:
+        return np.zeros((0, 3))
+    idx = np.concatenate(picks)
+    out = np.empty((len(idx), 3))
+    out[:, :2] = edge[idx]
+    # headings only where candidates stand; wrapped to (-π, π]
+    out[:, 2] = np.angle(np.exp(1j * _headings_at(_smoothed(edge, smoothing), idx)))
     return out
 
 

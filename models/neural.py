@@ -179,5 +179,6 @@ def _write_back(hf: Heightfield, pose, window: np.ndarray, before: np.ndarray) -
         return hf
     iy0, iy1, ix0, ix1 = footprint(hf, pose, PHI_WINDOW, margin=REPOSE_MARGIN)
     box, _ = relax(z[iy0:iy1, ix0:ix1].astype(np.float64), cell=hf.cell)
-    z[iy0:iy1, ix0:ix1] = np.maximum(box, 0.0)
-    return hf.with_z(z)
+    # replace changes cells inside the window's footprint only, which the relaxed box
+    # holds: outside it the child is its parent, so only the box is checked
+    return hf.with_box(iy0, ix0, np.maximum(box, 0.0).astype(np.float32))

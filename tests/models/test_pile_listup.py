@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 from wlplan.models.heightfield import Heightfield
-from wlplan.models.listup import listup
+from wlplan.models.listup import listup, pile_edge
 from wlplan.models.pile import PILE_HEIGHT, reference_pile
 from wlplan.models.repose import max_slope
 from wlplan.models.scenario import DIG_REGION
@@ -50,3 +50,29 @@ def test_listup_headings_point_into_the_pile():
 def test_listup_on_an_empty_map_is_empty():
     hf = Heightfield(np.zeros((50, 50)), (0.0, 0.0))
     assert listup(hf).shape == (0, 3)
+
+
+def test_the_edge_smoothing_is_scipys_gaussian_filter_bit_for_bit():
+    """listup smooths the edge with gaussian_filter1d's own weights, cached: the same
+    numbers, so the candidates are those of the plain call."""
+    import math
+
+    from scipy.ndimage import gaussian_filter1d
+    from wlplan.models.listup import EDGE_SMOOTHING, _smoothed, edge_headings
+
+    edge = pile_edge(reference_pile(3))
+    sxy = gaussian_filter1d(edge.T, EDGE_SMOOTHING / 0.1, axis=1, mode="wrap")
+    assert np.array_equal(_smoothed(edge, EDGE_SMOOTHING), sxy)
+    t = np.roll(sxy, -1, axis=1) - np.roll(sxy, 1, axis=1)  # central differences, cyclic
+    assert np.array_equal(edge_headings(edge), np.arctan2(t[1], t[0]) + math.pi / 2)
+
+
+def test_a_clockwise_contour_becomes_the_same_counter_clockwise_edge():
+    """A pile mirrored top to bottom: OpenCV's contour runs the other way round and the
+    edge is reversed in place, keeping its start point, and as many poses are listed."""
+    hf = reference_pile(0)
+    flipped = Heightfield(np.ascontiguousarray(hf.z[::-1]), hf.origin)
+    edge = pile_edge(flipped)
+    x, y = edge[:, 0], edge[:, 1]
+    assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0  # counter-clockwise
+    assert len(listup(flipped, region=None)) == len(listup(hf, region=None))
