@@ -2,6 +2,7 @@
 
     python examples/psi_ceiling.py [--samples 10000] [--epochs 12] [--out /tmp/psi_ceiling]
     python examples/psi_ceiling.py --curve --samples 40000
+    python examples/psi_ceiling.py --reach [--samples 10000]
 
 Trains ψ's architecture (models.networks.Psi's encoder and head; MSE on
 standardised M, T, W, Adam, 12 epochs, no mirroring) on three datasets of
@@ -20,6 +21,20 @@ With ``--curve`` it trains instead the shipped design on a fifth, two fifths and
 of one dataset's training piles (the same validation piles): whether more data
 moves ψ's error.
 
+With ``--reach`` it trains ψ's architecture on the same loadings (the same piles,
+poses, actions and split as dataset 1) seen three ways: through the shipped
+window; through one that holds both what that window leaves out, 9.6 m square at
+0.2 m (48×48 cells) from 3.0 m behind the dig point (the ground the front tyres
+cross, 2.5 m behind the edge) to 6.6 m ahead (past the auto-dig's 6 m travel);
+and as the simulator's own input, the strip it digs (``models.simulator``'s bucket
+frame: 3.4 m behind to 7.0 m ahead, the bucket's width plus 0.3 m of flank on each
+side, lanes 0.1 m apart, here every 0.1 m along; 105×32 samples), with ψ's
+encoder's last layer sized to it. The third holds what the dig reads (the cells
+under the bucket that it cuts lie inside the strip): ψ's error once no window
+leaves anything out. It also prints how far the simulator's M, T, W move when a
+pose is nudged by less than a cell (2 cm along, 2 cm across, 0.5° of heading):
+whether the outcome is a smooth function of what a window resolves.
+
 Each training run is a few minutes on one core; the datasets take about a
 minute per 10,000 loadings on two.
 """
@@ -29,6 +44,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -51,9 +67,81 @@ def make(path: Path, samples: int, **sim) -> None:
         simulator.simulate.__kwdefaults__["params"] = simulator.DEFAULT_PARAMS
 
 
+REACH = dict(n=48, side=9.6, back=3.0)  # the --reach window (models.window.WindowSpec)
+
+
+def _reach_pile(args) -> dict:
+    """One pile's samples of dataset 1 (``wlplan dataset --seed 0``'s draws), with the
+    --reach window's cutout and the simulator's strip in place of the windows."""
+    from wlplan.models import simulator
+    from wlplan.models.dataset import ACTIONS_PER_POSE, CHAIN, random_poses
+    from wlplan.models.window import WindowSpec, cutout
+
+    pile, poses = args
+    spec = WindowSpec(**REACH)
+    out = {"h_reach": [], "h_strip": [], "a_load": [], "mtw": [], "pile": [], "step": [],
+           "nudge_step": [], "nudge": []}
+    for step, hf, pose, acts, results in random_poses(
+            pile, rng_seed=0, chain=CHAIN, poses=poses, actions=ACTIONS_PER_POSE):
+        h = cutout(hf, pose, spec)
+        # the surface the simulator's dig integrates (its private bucket frame), [u, lane]
+        strip = simulator._frame(hf, pose, simulator.DEFAULT_PARAMS).surface[::2]
+        for a, r in zip(acts, results, strict=True):
+            for k, v in (("h_reach", h), ("h_strip", strip), ("a_load", a),
+                         ("mtw", (r.mass, r.time, r.work)), ("pile", pile), ("step", step)):
+                out[k].append(v)
+        # the pose's first action with the pose nudged: 2 cm along, 2 cm across, 0.5°
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        nudged = [simulator.simulate(hf, pose + d, acts[0]) for d in (
+            np.array([0.02 * c, 0.02 * s, 0.0]), np.array([-0.02 * s, 0.02 * c, 0.0]),
+            np.array([0.0, 0.0, math.radians(0.5)]))]
+        out["nudge_step"].append(step)
+        out["nudge"].append([(r.mass, r.time, r.work) for r in (results[0], *nudged)])
+    return out
+
+
+def make_reach(path: Path, samples: int) -> None:
+    """The --reach window's samples of dataset 1's piles (an .npz), on every core."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from wlplan.models.dataset import ACTIONS_PER_POSE, FIRST_TRAIN_PILE, SAMPLES_PER_PILE
+
+    if path.exists():
+        return
+    piles = -(-samples // SAMPLES_PER_PILE)
+    jobs = [(FIRST_TRAIN_PILE + e, SAMPLES_PER_PILE // ACTIONS_PER_POSE) for e in range(piles)]
+    parts: dict[str, list] = {}
+    with ProcessPoolExecutor(os.cpu_count() or 1) as ex:
+        for one in ex.map(_reach_pile, jobs):
+            for k, v in one.items():
+                parts.setdefault(k, []).extend(v)
+    arrays = {k: np.asarray(v) for k, v in parts.items()}
+    for k in ("h_reach", "h_strip", "a_load"):
+        arrays[k] = arrays[k].astype(np.float32)
+    arrays["a_load"] = arrays["a_load"].astype(np.float32)
+    np.savez(path, **{k: v if k.startswith("nudge") else v[:samples] for k, v in arrays.items()})
+
+
+def _print_nudges(path: Path) -> dict:
+    """How far the simulator's M, T, W move when the pose is nudged by less than a cell:
+    mean |change| / mean |value| at each face kind (every pose of the --reach data)."""
+    d = np.load(path)
+    out = {}
+    for face, rows in (("fresh", d["nudge_step"] == 0), ("dug", d["nudge_step"] > 0)):
+        base = d["nudge"][rows, 0]
+        out[face] = {name: (np.abs(d["nudge"][rows, j] - base).mean(0)
+                            / np.abs(base).mean(0)).tolist()
+                     for j, name in enumerate(("2 cm along", "2 cm across", "0.5 deg"), 1)}
+        print(f"the simulator, pose nudged at {int(rows.sum())} {face}-face poses (M / T / W): "
+              + "; ".join(f"{k} " + " / ".join(f"{v:.1%}" for v in vals)
+                          for k, vals in out[face].items()))
+    return out
+
+
 def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0) -> dict:
     """Validation relative errors of ψ's architecture trained on ``window`` of ``path``
-    (on the first ``share`` of its training piles)."""
+    (a dataset, or --reach's .npz; on the first ``share`` of its training piles)."""
     import torch
     from wlplan.models.dataset import load
     from wlplan.models.networks import Psi, PsiConfig
@@ -61,7 +149,7 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0)
 
     torch.manual_seed(seed)
     torch.set_num_threads(1)
-    d = load(path)
+    d = dict(np.load(path)) if path.suffix == ".npz" else load(path)
     masks = split_by_pile(d["pile"], seed=seed, val=0.1, test=0.1)
     if share < 1.0:
         train_piles = np.unique(d["pile"][masks["train"]])
@@ -69,6 +157,10 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0)
         masks["train"] = np.isin(d["pile"], keep)
     h = torch.from_numpy(d[window])
     psi = Psi(PsiConfig(n=h.shape[1]))  # the shipped sizes, on this window
+    if h.shape[1] != h.shape[2]:  # a strip: the code layer takes what the convolutions give
+        with torch.no_grad():
+            flat = psi.encoder[:-2](h[:1, None]).shape[1]
+        psi.encoder[-2] = torch.nn.Linear(flat, psi.cfg.code)
     opt = torch.optim.Adam(psi.parameters(), lr=1e-3)
     a = torch.from_numpy(d["a_load"])
     y = torch.from_numpy(d["mtw"]).float()
@@ -104,6 +196,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("/tmp/psi_ceiling"))
     ap.add_argument("--curve", action="store_true",
                     help="the shipped design on growing shares of the training piles")
+    ap.add_argument("--reach", action="store_true",
+                    help="the shipped window beside one that holds the tyres' ground and the "
+                         "auto-dig's reach")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.samples < 100 or args.epochs < 1:
@@ -117,6 +212,18 @@ def main(argv=None) -> int:
                                                          share=share)
                 for share in (0.2, 0.4, 1.0)}
         _print(runs, args, "ψ trained on")
+        return 0
+    if args.reach:
+        reach = args.out / f"reach-{args.samples}.npz"
+        make_reach(reach, args.samples)
+        runs = {"psi window (shipped: 3.6 m at 0.1 m, 0.6 m back)": fit(base, "h_psi", args.epochs),
+                "9.6 m at 0.2 m, 3.0 m back to 6.6 m ahead": fit(reach, "h_reach", args.epochs),
+                "the simulator's strip (3.4 m back to 7.0 m ahead, 3.2 m wide)":
+                    fit(reach, "h_strip", args.epochs)}
+        _print(runs, args, "ψ trained on")
+        runs["nudges"] = _print_nudges(reach)
+        if args.json:
+            args.json.write_text(json.dumps(runs, indent=1))
         return 0
     make(firm, args.samples, traction_loose=0.65, rolling_loose=0.01, climb_share=0.0)
     runs = {"psi window (shipped)": fit(base, "h_psi", args.epochs),

@@ -174,3 +174,29 @@ def test_psi_reach_example_groups_every_loading_once(tmp_path):
     assert got["fresh"]["n"] == 5 and got["dug"]["n"] == 45
     assert abs(sum(g["share"] for k, g in got["dug"]["groups"].items() if k != "all") - 1) < 1e-9
     assert 0 < got["dug"]["groups"]["all"]["psi_m"] < 1
+
+
+def test_psi_ceiling_reach_sees_the_datasets_loadings_through_another_window(tmp_path):
+    """psi_ceiling --reach: the long window's and the strip's samples are the dataset's own
+    loadings (the same piles, steps, actions and outcomes, so one split), and the three
+    rows are printed."""
+    import json
+
+    import numpy as np
+    from wlplan.models.dataset import load
+
+    out = tmp_path / "ceiling.json"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "psi_ceiling.py"), "--reach",
+                        "--samples", "150", "--epochs", "1", "--out", str(tmp_path),
+                        "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    reach, base = np.load(tmp_path / "reach-150.npz"), load(tmp_path / "shipped-150.zarr")
+    assert reach["h_reach"].shape == (150, 48, 48) and reach["h_strip"].shape == (150, 105, 32)
+    for k in ("a_load", "mtw", "pile", "step"):
+        assert np.array_equal(reach[k], base[k]), k
+    runs = json.loads(out.read_text())
+    nudges = runs.pop("nudges")
+    assert len(runs) == 3 and all(run["train_samples"] > 0 for run in runs.values())
+    assert set(nudges) == {"fresh", "dug"} and reach["nudge"].shape == (30, 4, 3)
+    assert all(len(v) == 3 and min(v) >= 0 for face in nudges.values() for v in face.values())
+    assert "3.0 m back to 6.6 m ahead" in r.stdout and "the simulator's strip" in r.stdout
