@@ -7,7 +7,8 @@
 Trains ψ's architecture (models.networks.Psi's encoder and head; MSE on
 standardised M, T, W, Adam, 12 epochs, no mirroring) on three datasets of
 ``--samples`` loadings drawn as ``wlplan dataset`` draws them, and reports the
-validation piles' relative errors, fresh faces and dug faces apart:
+validation piles' relative errors, fresh faces and dug faces apart (and below the
+table the same on the piles each trained on: how well it fits what it saw):
 
 1. the shipped design: ψ's 36×36 window over 3.6 m;
 2. the same data, ψ fed the wider Φ window (52×52 over 5.2 m, 0.8 m back to
@@ -34,6 +35,12 @@ under the bucket that it cuts lie inside the strip): ψ's error once no window
 leaves anything out. It also prints how far the simulator's M, T, W move when a
 pose is nudged by less than a cell (2 cm along, 2 cm across, 0.5° of heading):
 whether the outcome is a smooth function of what a window resolves.
+
+With ``--capacity`` it trains the shipped ψ and one at the sizes ψ had in model v1
+(16/32/32 encoder channels, a 128-wide head: 91,299 parameters) for ``--epochs``
+with the learning rate decaying as in ``wlplan train``, on all of one dataset's
+training piles, one on each core: whether ψ fits the loadings it trains on, and
+whether a larger ψ generalises better.
 
 Each training run is a few minutes on one core; the datasets take about a
 minute per 10,000 loadings on two.
@@ -139,9 +146,15 @@ def _print_nudges(path: Path) -> dict:
     return out
 
 
-def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0) -> dict:
+V1_SIZES = dict(channels=(16, 32, 32), hidden=128)  # ψ's sizes in model v1: 91,299 parameters
+
+
+def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0,
+        sizes: dict | None = None, cosine: bool = False) -> dict:
     """Validation relative errors of ψ's architecture trained on ``window`` of ``path``
-    (a dataset, or --reach's .npz; on the first ``share`` of its training piles)."""
+    (a dataset, or --reach's .npz; on the first ``share`` of its training piles), at the
+    shipped sizes or ``sizes`` (PsiConfig fields); ``cosine``: the learning rate decays
+    to 5 % over the epochs, as ``wlplan train``'s does."""
     import torch
     from wlplan.models.dataset import load
     from wlplan.models.networks import Psi, PsiConfig
@@ -156,12 +169,14 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0)
         keep = train_piles[: max(1, int(round(share * len(train_piles))))]
         masks["train"] = np.isin(d["pile"], keep)
     h = torch.from_numpy(d[window])
-    psi = Psi(PsiConfig(n=h.shape[1]))  # the shipped sizes, on this window
+    psi = Psi(PsiConfig(n=h.shape[1], **(sizes or {})))  # the shipped sizes, on this window
     if h.shape[1] != h.shape[2]:  # a strip: the code layer takes what the convolutions give
         with torch.no_grad():
             flat = psi.encoder[:-2](h[:1, None]).shape[1]
         psi.encoder[-2] = torch.nn.Linear(flat, psi.cfg.code)
     opt = torch.optim.Adam(psi.parameters(), lr=1e-3)
+    sched = (torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs, eta_min=5e-5)
+             if cosine else None)
     a = torch.from_numpy(d["a_load"])
     y = torch.from_numpy(d["mtw"]).float()
     tr, va = (torch.from_numpy(masks[k]) for k in ("train", "val"))
@@ -179,13 +194,23 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0)
             opt.zero_grad()
             loss.backward()
             opt.step()
-    with torch.no_grad():
-        pred = (f(h[va], a[va]) * sd + mu).double().numpy()
-    true, step = d["mtw"][masks["val"]], d["step"][masks["val"]]
-    out = {"train_samples": int(masks["train"].sum())}
-    for name, rows in (("all", step >= 0), ("fresh", step == 0), ("dug", step > 0)):
-        err = relative_error(pred[rows], true[rows])
-        out[name] = {"M": float(err[0]), "T": float(err[1]), "W": float(err[2])}
+        if sched is not None:
+            sched.step()
+    out = {"train_samples": int(masks["train"].sum()),
+           "parameters": sum(q.numel() for q in psi.parameters())}
+    # the validation piles' errors, and the same on the piles it trained on (how well it fits)
+    for split, key in (("val", None), ("train", "on_training_piles")):
+        with torch.no_grad():
+            pred = (f(h[masks[split]], a[masks[split]]) * sd + mu).double().numpy()
+        true, step = d["mtw"][masks[split]], d["step"][masks[split]]
+        errs = {}
+        for name, rows in (("all", step >= 0), ("fresh", step == 0), ("dug", step > 0)):
+            err = relative_error(pred[rows], true[rows])
+            errs[name] = {"M": float(err[0]), "T": float(err[1]), "W": float(err[2])}
+        if key is None:
+            out.update(errs)
+        else:
+            out[key] = errs
     return out
 
 
@@ -199,6 +224,9 @@ def main(argv=None) -> int:
     ap.add_argument("--reach", action="store_true",
                     help="the shipped window beside one that holds the tyres' ground and the "
                          "auto-dig's reach")
+    ap.add_argument("--capacity", action="store_true",
+                    help="the shipped ψ and one of v1's sizes trained --epochs with cosine "
+                         "decay on all of one dataset's training piles, side by side")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.samples < 100 or args.epochs < 1:
@@ -211,6 +239,17 @@ def main(argv=None) -> int:
         runs = {f"{share:.0%} of the training piles": fit(base, "h_psi", args.epochs,
                                                          share=share)
                 for share in (0.2, 0.4, 1.0)}
+        _print(runs, args, "ψ trained on")
+        return 0
+    if args.capacity:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(2) as ex:  # one core each
+            jobs = {f"ψ, the shipped sizes ({args.epochs} epochs)":
+                    ex.submit(fit, base, "h_psi", args.epochs, cosine=True),
+                    f"ψ at v1's sizes: 16/32/32 channels, 128 wide ({args.epochs} epochs)":
+                    ex.submit(fit, base, "h_psi", args.epochs, sizes=V1_SIZES, cosine=True)}
+            runs = {k: f.result() for k, f in jobs.items()}
         _print(runs, args, "ψ trained on")
         return 0
     if args.reach:
@@ -241,6 +280,11 @@ def _print(runs: dict, args, first: str) -> None:
     for name, r in runs.items():
         cells = [" / ".join(f"{r[k][q]:.1%}" for q in "MTW") for k in ("all", "fresh", "dug")]
         print(f"| {name} | {r['train_samples']:,} | " + " | ".join(cells) + " |")
+    for name, r in runs.items():
+        fit = r["on_training_piles"]
+        cells = ["{} {}".format(k, " / ".join(f"{fit[k][q]:.1%}" for q in "MTW"))
+                 for k in ("all", "fresh", "dug")]
+        print(f"{name}, on its own training piles: " + "; ".join(cells))
     if args.json:
         args.json.write_text(json.dumps(runs, indent=1))
 

@@ -196,7 +196,8 @@ def test_psi_ceiling_reach_sees_the_datasets_loadings_through_another_window(tmp
         assert np.array_equal(reach[k], base[k]), k
     runs = json.loads(out.read_text())
     nudges = runs.pop("nudges")
-    assert len(runs) == 3 and all(run["train_samples"] > 0 for run in runs.values())
+    assert len(runs) == 3 and all(run["train_samples"] > 0 and "on_training_piles" in run
+                                  for run in runs.values())
     assert set(nudges) == {"fresh", "dug"} and reach["nudge"].shape == (30, 4, 3)
     assert all(len(v) == 3 and min(v) >= 0 for face in nudges.values() for v in face.values())
     assert "3.0 m back to 6.6 m ahead" in r.stdout and "the simulator's strip" in r.stdout
