@@ -229,8 +229,8 @@ def main(argv=None) -> int:
                          "decay on all of one dataset's training piles, side by side")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
-    if args.samples < 100 or args.epochs < 1:
-        ap.error("--samples must be at least 100 and --epochs at least 1")
+    if args.samples < 150 or args.epochs < 1:  # 50 loadings a pile: three piles to split
+        ap.error("--samples must be at least 150 (three piles) and --epochs at least 1")
     args.out.mkdir(parents=True, exist_ok=True)
     base = args.out / f"shipped-{args.samples}.zarr"
     firm = args.out / f"firm_ground-{args.samples}.zarr"

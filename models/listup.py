@@ -7,7 +7,7 @@ import math
 
 import cv2
 import numpy as np
-from scipy.ndimage import correlate1d
+from scipy.ndimage import correlate1d, gaussian_filter1d
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.scenario import DIG_REGION, Region
 
@@ -61,10 +61,12 @@ def _resample_closed(closed: np.ndarray, step: float) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _smoothing_weights(sigma: float) -> np.ndarray:
-    """The correlation weights ``gaussian_filter1d(·, sigma)`` applies (truncate 4)."""
-    from scipy.ndimage._filters import _gaussian_kernel1d
-
-    return np.ascontiguousarray(_gaussian_kernel1d(sigma, 0, int(4.0 * sigma + 0.5))[::-1])
+    """The correlation weights ``gaussian_filter1d(·, sigma)`` applies: its response to a
+    unit impulse (the kernel is symmetric, and one nonzero input sums exactly)."""
+    radius = int(4.0 * sigma + 0.5)  # gaussian_filter1d's default truncate of 4 σ
+    impulse = np.zeros(2 * radius + 1)
+    impulse[radius] = 1.0
+    return gaussian_filter1d(impulse, sigma, mode="constant")
 
 
 def _smoothed(edge: np.ndarray, smoothing: float) -> np.ndarray:
