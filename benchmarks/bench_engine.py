@@ -159,7 +159,9 @@ def _engine(job_dict, model, workers: int, out: Path, *, own_ray: bool = True) -
     return {"wall": wall, "graph": summary["wall_clock_s"], "requested": req, "computed": comp,
             "searches": len(recs), "mem_mb": mem.peak, "mem_split": mem.at_peak,
             "hit_rate": 1 - comp / max(req, 1), "busy": busy, "plans": plans,
-            "busy_all": sum(w["busy_s"] for w in summary["workers"])}
+            "busy_all": sum(w["busy_s"] for w in summary["workers"]),
+            "cpu_all": sum(w.get("cpu_s", 0.0) for w in summary["workers"]),
+            "driver_cpu": summary.get("driver_cpu_s") or 0.0}
 
 
 def _in_process_ms(model, table, *, pile: int, depth: int, horizon: int) -> float:
@@ -246,6 +248,14 @@ def main(argv=None) -> int:
                   f"(hit rate {r['hit_rate']:.0%}), {r['requested'] / r['wall']:.0f} "
                   f"requested predictions/s, peak memory (PSS) {r['mem_mb']:.0f} MB; serial "
                   f"estimate {est:.0f} s (x{est / r['wall']:.0f})")
+            n_cores = os.cpu_count() or 1
+            used = r["cpu_all"] + r["driver_cpu"]
+            print(f"        CPU over the job graph: workers evaluating {r['cpu_all']:.1f} s "
+                  f"({r['cpu_all'] / (r['graph'] * workers):.0%} of each worker's wall-clock, "
+                  f"busy {r['busy_all'] / (r['graph'] * workers):.0%}), the coordinator "
+                  f"{r['driver_cpu']:.1f} s; of the machine's {n_cores} cores x "
+                  f"{r['graph']:.1f} s, {1 - used / (n_cores * r['graph']):.0%} went to neither "
+                  "(Ray's per-call work, the workers' digests, raylet, idle)")
             split = sorted(r["mem_split"].items(), key=lambda kv: -kv[1])
             print("        memory at peak, MB: " + ", ".join(f"{k} {v:.0f}" for k, v in split))
         ms = _in_process_ms(model, table, pile=3 if not args.quick else 0, depth=depth,

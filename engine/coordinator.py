@@ -205,9 +205,16 @@ class Coordinator:
             self._shared[k] = value
 
     def _batches(self, n_items: int, rows_per_item: float) -> int:
-        """Items per batch: about ``batch_rows`` rows, and at least one batch per worker."""
+        """Items per batch: at most about ``batch_rows`` rows, and with several workers a
+        number of batches that is a multiple of theirs, the items dealt evenly (150
+        expansions on two workers: 38, 38, 38, 36, not 64, 64, 22), so no worker holds a
+        round's last batch alone. One worker keeps the largest batches that fit."""
         per = max(1, int(self.batch_rows / max(rows_per_item, 1.0)))
-        return max(1, min(per, math.ceil(n_items / max(len(self.backend), 1))))
+        workers = max(len(self.backend), 1)
+        if workers == 1:
+            return max(1, min(per, n_items))
+        n_batches = workers * math.ceil(math.ceil(n_items / per) / workers)
+        return max(1, math.ceil(n_items / n_batches))
 
     def _send_evals(self, todo: dict) -> tuple | None:
         if not todo:

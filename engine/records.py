@@ -275,9 +275,11 @@ class Worker(_Record):
     core: int | None  # the core it is pinned to, where the OS allows
     calls: int
     rows: int
-    busy_s: float  # evaluating
+    busy_s: float  # evaluating (wall-clock)
     fetch_s: float  # fetching pile states from the object store
     model: str
+    # its CPU time while evaluating: busy_s less the time the OS gave its core to others
+    cpu_s: float = option(default=0.0, omit=True)
 
 
 @dataclass(frozen=True)
@@ -298,6 +300,9 @@ class JobSummary(_Record):
     searches: tuple[str, ...]  # labels of the searches it finished (all, if interrupted)
     interrupted: bool = option(default=False, omit=True)  # stopped by Ctrl-C or SIGTERM
     wall_clock_s: float  # the job graph
+    # this process's CPU seconds (all its threads) over the job graph: the coordinator's
+    # own cost, which on a machine it shares with its workers is taken from theirs
+    driver_cpu_s: float | None = option(default=None, omit=True)
     reused_searches: int  # finished searches read back instead of run
     computed_this_run: Computed | None = option(default=None, omit=True)
     rounds: int

@@ -122,7 +122,7 @@ class _JobRun:
         coord = Coordinator(backend, model_id=self.model.identity,
                             vturn_id=self.vturn.param_hash, cache=cache)
         todo = [s for s in job.searches if s.label not in reused]
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         written: dict[str, SearchRecord] = {}  # searches of this run written so far
         try:
             with tqdm(total=sum(s.horizon for s in job.searches),
@@ -131,7 +131,7 @@ class _JobRun:
                 gens = {s.label: _search(s, self.piles[s.pile], self.vturn,
                                          lambda n: bar.update(1)) for s in todo}
                 done = coord.run(gens) if gens else {}
-            wall = time.perf_counter() - t0
+            wall, driver_cpu = time.perf_counter() - t0, time.process_time() - cpu0
             self.phases["job_graph_s"] = wall
             planned = [s for s in todo if s.label not in coord.failed]
             for spec, fin in self._finished(planned, done, pool, wall):
@@ -150,7 +150,8 @@ class _JobRun:
                                fresh=[records[s.label] for s in todo if s.label in records],
                                reused=len(reused), coord=coord, cache=cache,
                                workers=[] if pool is None else pool.info(), wall_s=wall,
-                               t_start=self.t_start, phases=self._phases())
+                               t_start=self.t_start, phases=self._phases(),
+                               driver_cpu_s=driver_cpu)
         if coord.failed:
             first, why = next(iter(coord.failed.items()))
             raise InputError(f"{len(coord.failed)} of {len(job.searches)} search(es) stopped, "

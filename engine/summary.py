@@ -23,11 +23,14 @@ log = logging.getLogger(__name__)
 
 def write_finished(out: Path, *, job: str, records: dict, fresh: list, reused: int, coord,
                    cache, workers: list[dict], wall_s: float, t_start: float,
-                   phases: dict[str, float] | None = None) -> None:
+                   phases: dict[str, float] | None = None,
+                   driver_cpu_s: float | None = None) -> None:
     """job.json for a run that got to its end: ``records`` ({label: SearchRecord}) of all
     its searches, ``fresh`` the ones it computed, ``reused`` how many it read back."""
     summary = JobSummary(
-        job=job, searches=tuple(records), wall_clock_s=wall_s, reused_searches=reused,
+        job=job, searches=tuple(records), wall_clock_s=wall_s,
+        driver_cpu_s=None if driver_cpu_s is None else round(driver_cpu_s, 3),
+        reused_searches=reused,
         computed_this_run=Computed(sum(r.predictions.computed for r in fresh),
                                    sum(r.expansions.computed for r in fresh)),
         rounds=coord.rounds, shared_in_flight=coord.waited, cache=replace(cache.stats),

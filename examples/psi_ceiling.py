@@ -3,6 +3,7 @@
     python examples/psi_ceiling.py [--samples 10000] [--epochs 12] [--out /tmp/psi_ceiling]
     python examples/psi_ceiling.py --curve --samples 40000
     python examples/psi_ceiling.py --reach [--samples 10000]
+    python examples/psi_ceiling.py --training --samples 40000
 
 Trains ψ's architecture (models.networks.Psi's encoder and head; MSE on
 standardised M, T, W, Adam, 12 epochs, no mirroring) on three datasets of
@@ -35,6 +36,14 @@ under the bucket that it cuts lie inside the strip): ψ's error once no window
 leaves anything out. It also prints how far the simulator's M, T, W move when a
 pose is nudged by less than a cell (2 cm along, 2 cm across, 0.5° of heading):
 whether the outcome is a smooth function of what a window resolves.
+
+With ``--training`` it trains ψ exactly as ``wlplan train`` does (its loss with
+mirroring, Adam with cosine decay, early stopping on the validation piles, the best
+state kept) on one dataset, with the training's settings changed one at a time: the
+shipped ones; decoupled weight decay (AdamW) 0.01 and 0.1; patience 8 with 60
+epochs; batches of 256; a learning rate of 3e-4 with patience 8 and 60 epochs; and
+reports each run's errors on the validation, test and training piles: whether how
+ψ is trained, rather than what it sees, sets its error.
 
 With ``--capacity`` it trains the shipped ψ and one at the sizes ψ had in model v1
 (16/32/32 encoder channels, a 128-wide head: 91,299 parameters) for ``--epochs``
@@ -214,6 +223,70 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0,
     return out
 
 
+TRAINING = {  # --training: wlplan train's ψ fit with one setting changed (TrainConfig)
+    "the shipped settings (Adam, lr 1e-3, batch 64, patience 4, 30 epochs)": {},
+    "AdamW, weight decay 0.01": {"weight_decay": 0.01},
+    "AdamW, weight decay 0.1": {"weight_decay": 0.1},
+    "patience 8, 60 epochs": {"patience": 8, "epochs_psi": 60},
+    "batch 256": {"batch": 256},
+    "lr 3e-4, patience 8, 60 epochs": {"lr": 3e-4, "patience": 8, "epochs_psi": 60},
+}
+
+
+def fit_as_trained(path: Path, change: dict) -> dict:
+    """ψ fitted by ``wlplan train``'s own loop (models.training._fit, one thread) with the
+    TrainConfig fields of ``change`` (``weight_decay``: AdamW instead of Adam); its
+    relative errors M / T / W on each split, all, fresh and dug faces."""
+    import torch
+    import wlplan.models.training as T
+    from wlplan.models.dataset import load
+    from wlplan.models.networks import Psi
+
+    change = dict(change)
+    decay = change.pop("weight_decay", 0.0)
+    torch.set_num_threads(1)
+    d = load(path)
+    masks = T.split_by_pile(d["pile"], seed=0, val=0.1, test=0.1)
+    cfg = T.TrainConfig(data=str(path), out="-", threads=1, **change)
+    h, a = torch.from_numpy(d["h_psi"]), torch.from_numpy(d["a_load"])
+    y = torch.from_numpy(d["mtw"]).float()
+    tr = masks["train"]
+    rng = T._seed(cfg.seed, None)
+    psi = Psi(cfg.psi)
+    psi.y_mean.copy_(y[tr].mean(0))
+    psi.y_std.copy_(y[tr].std(0).clamp_min(1e-6))
+    optimizer = (None if not decay else
+                 lambda params, lr: torch.optim.AdamW(params, lr=lr, weight_decay=decay))
+    fitted = T._fit(psi, T._psi_loss, (h, a, y), masks, cfg, cfg.epochs_psi, rng,
+                    lambda line: None, name="psi", optimizer=optimizer)
+    with torch.no_grad():
+        pred = psi(h, a).double().numpy()
+    out = {"epochs": fitted["epochs"], "best_val_loss": fitted["best_val_loss"],
+           "train_samples": int(tr.sum())}
+    for split in ("val", "test", "train"):
+        out[split] = {}
+        for name, rows in (("all", d["step"] >= 0), ("fresh", d["step"] == 0),
+                           ("dug", d["step"] > 0)):
+            r = masks[split] & rows
+            err = T.relative_error(pred[r], d["mtw"][r])
+            out[split][name] = {"M": float(err[0]), "T": float(err[1]), "W": float(err[2])}
+    return out
+
+
+def _print_training(runs: dict, args) -> None:
+    print(f"{args.samples} loadings, ψ fitted as wlplan train fits it; relative error "
+          "M / T / W")
+    print("| ψ trained with | epochs run | validation: all | dug faces | test: all | dug faces "
+          "| own training piles: all |\n| --- | --- | --- | --- | --- | --- | --- |")
+    for name, r in runs.items():
+        cells = [" / ".join(f"{r[s][k][q]:.1%}" for q in "MTW")
+                 for s, k in (("val", "all"), ("val", "dug"), ("test", "all"), ("test", "dug"),
+                              ("train", "all"))]
+        print(f"| {name} | {r['epochs']} | " + " | ".join(cells) + " |")
+    if args.json:
+        args.json.write_text(json.dumps(runs, indent=1))
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=10_000)
@@ -227,6 +300,9 @@ def main(argv=None) -> int:
     ap.add_argument("--capacity", action="store_true",
                     help="the shipped ψ and one of v1's sizes trained --epochs with cosine "
                          "decay on all of one dataset's training piles, side by side")
+    ap.add_argument("--training", action="store_true",
+                    help="ψ fitted as wlplan train fits it, with its settings changed one at "
+                         "a time (weight decay, patience, batch, learning rate)")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.samples < 150 or args.epochs < 1:  # 50 loadings a pile: three piles to split
@@ -240,6 +316,15 @@ def main(argv=None) -> int:
                                                          share=share)
                 for share in (0.2, 0.4, 1.0)}
         _print(runs, args, "ψ trained on")
+        return 0
+    if args.training:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(2) as ex:  # one core each
+            jobs = {name: ex.submit(fit_as_trained, base, change)
+                    for name, change in TRAINING.items()}
+            runs = {k: f.result() for k, f in jobs.items()}
+        _print_training(runs, args)
         return 0
     if args.capacity:
         from concurrent.futures import ProcessPoolExecutor

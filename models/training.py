@@ -105,13 +105,15 @@ def _mirror(x: torch.Tensor, flip: torch.Tensor) -> torch.Tensor:
 
 
 def _fit(model, loss_fn, tensors, masks, cfg: TrainConfig, epochs: int, rng, log, *,
-         name: str = "model") -> dict:
+         name: str = "model", optimizer=None) -> dict:
     """Adam + cosine decay, early stopping on validation loss; keeps the best state.
+
+    ``optimizer(params, lr=...)`` replaces Adam (examples/psi_ceiling.py --training).
 
     A non-finite validation loss is an InputError: the best state would then be
     the untrained initialisation, which must not be saved as a trained model.
     """
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = (optimizer or torch.optim.Adam)(model.parameters(), lr=cfg.lr)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, epochs, eta_min=0.05 * cfg.lr)
     train = [t[masks["train"]] for t in tensors]
     val = [t[masks["val"]] for t in tensors]

@@ -87,6 +87,7 @@ class EvaluationWorker:
         self.rows = 0
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
+        self.cpu_s = 0.0  # this process's CPU time while evaluating (busy_s less the waits)
 
     def _states(self, bundle_refs: list, picks: list) -> list:
         """The batch's pile states from their object-store bundles (WorkerPool.put)."""
@@ -98,9 +99,10 @@ class EvaluationWorker:
 
     def evaluate(self, bundle_refs: list, picks: list, settings) -> list:
         states = self._states(bundle_refs, picks)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.evaluate_states(self.model, self.vturn, states, settings)
         self.busy_s += time.perf_counter() - t0
+        self.cpu_s += time.process_time() - c0
         self.calls += 1
         self.rows += sum(len(r) for r in out)
         del states
@@ -109,9 +111,10 @@ class EvaluationWorker:
 
     def expand(self, bundle_refs: list, picks: list, poses, a_load) -> list:
         states = self._states(bundle_refs, picks)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.expand_states(self.model, states, poses, a_load)
         self.busy_s += time.perf_counter() - t0
+        self.cpu_s += time.process_time() - c0
         self.calls += 1
         # Each child as the box the loading changed, with its content hash and checksum
         # made here, in parallel with the other workers, not in the coordinator.
@@ -130,6 +133,7 @@ class EvaluationWorker:
         ctx = ray.get_runtime_context()
         return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,
                 "calls": self.calls, "rows": self.rows, "busy_s": round(self.busy_s, 3),
+                "cpu_s": round(self.cpu_s, 3),
                 "fetch_s": round(self.fetch_s, 3),
                 "model": self.model.identity}
 

@@ -63,12 +63,13 @@ class RayBackend:
 
     def evaluate(self, batches):
         return "evaluate", batches, [
-            self.pool.submit("evaluate", *self._put(states), s)
+            self.pool.submit("evaluate", *self._put(states), s, cost=len(states))
             for states, s in batches]
 
     def expand(self, batches):
-        return "expand", batches, [self.pool.submit("expand", *self._put(states), p, a)
-                                   for states, p, a in batches]
+        return "expand", batches, [
+            self.pool.submit("expand", *self._put(states), p, a, cost=len(states))
+            for states, p, a in batches]
 
     def gather(self, pending):
         kind, batches, futs = pending

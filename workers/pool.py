@@ -261,6 +261,8 @@ class WorkerPool:
         self._refs: dict[str, tuple] = {}
         self._last_refs: dict[str, tuple] = {}
         self._next = 0
+        self._owed: dict = {}  # call in flight -> (actor index, cost)
+        self._load: dict[int, float] = {}  # actor index -> cost of its calls in flight
         # Wait for every actor's constructor (importing torch, unpacking the model: ~2 s)
         # here, so the job's wall-clock measures planning, not start-up, and a worker that
         # cannot start fails the job before anything is written.
@@ -321,7 +323,7 @@ class WorkerPool:
         """Give work to the actors that finished starting, and start one per new CPU.
 
         Between rounds, so a round's batches are cut for the actors it is sent to:
-        an actor joins the round robin only once its constructor has returned
+        an actor takes batches only once its constructor has returned
         (importing torch, unpacking the model: seconds), never holding up a round.
         """
         import ray
@@ -352,16 +354,41 @@ class WorkerPool:
             actor = self._start(i)
             self._starting.append((actor, actor.info.remote()))
 
-    def submit(self, method: str, *args):
-        """Send one batch to the next actor (round robin); returns a future."""
-        actor = self.actors[self._next % len(self.actors)]
-        self._next += 1
-        return getattr(actor, method).remote(*args)
+    def submit(self, method: str, *args, cost: float = 1.0):
+        """Send one batch to the actor with the least work in flight, ties to the next in
+        turn; returns a future. ``cost``: the batch's work in any unit shared by all
+        calls (the backends give its states: an evaluated state and a Φ expansion cost
+        about the same, 2.6 and 3.0 ms on dev-2). With two groups of searches in flight,
+        a round's batches then fill in behind what each worker still has of the other
+        group's, instead of queueing behind the busier one."""
+        import ray
+
+        if self._owed:  # drop the calls that have finished
+            done, _ = ray.wait(list(self._owed), num_returns=len(self._owed), timeout=0,
+                               fetch_local=False)
+            for fut in done:
+                self._settle(fut)
+        n = len(self.actors)
+        i = min(range(n), key=lambda j: (self._load.get((self._next + j) % n, 0.0), j))
+        i = (self._next + i) % n
+        self._next = i + 1
+        fut = getattr(self.actors[i], method).remote(*args)
+        self._owed[fut] = (i, cost)
+        self._load[i] = self._load.get(i, 0.0) + cost
+        return fut
+
+    def _settle(self, fut) -> None:
+        owed = self._owed.pop(fut, None)
+        if owed is not None:
+            self._load[owed[0]] -= owed[1]
 
     def gather(self, futures: list) -> list:
         import ray
 
-        return ray.get(futures)
+        out = ray.get(futures)
+        for fut in futures:
+            self._settle(fut)
+        return out
 
     def call_each(self, fn, calls: list[tuple]):
         """``fn(model, vturn, *args)`` for each ``args`` of ``calls``, dealt round robin

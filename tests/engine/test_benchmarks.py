@@ -201,3 +201,30 @@ def test_psi_ceiling_reach_sees_the_datasets_loadings_through_another_window(tmp
     assert set(nudges) == {"fresh", "dug"} and reach["nudge"].shape == (30, 4, 3)
     assert all(len(v) == 3 and min(v) >= 0 for face in nudges.values() for v in face.values())
     assert "3.0 m back to 6.6 m ahead" in r.stdout and "the simulator's strip" in r.stdout
+
+
+def test_psi_ceiling_training_fits_psi_as_wlplan_train_does(tmp_path):
+    """psi_ceiling --training: each row is wlplan train's ψ fit (the shipped settings give
+    the very ψ training.train fits on the same data and seed), with one setting changed."""
+    import json
+
+    import torch
+    from wlplan.models import training
+
+    out = tmp_path / "training.json"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "psi_ceiling.py"), "--training",
+                        "--samples", "150", "--out", str(tmp_path), "--json", str(out)],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    runs = json.loads(out.read_text())
+    assert len(runs) == 6 and "AdamW, weight decay 0.1" in r.stdout
+    for run in runs.values():
+        assert set(run) >= {"val", "test", "train", "epochs"} and run["epochs"] >= 1
+        assert all(0 <= run[s]["all"][q] < 10 for s in ("val", "test", "train") for q in "MTW")
+    # the shipped row is wlplan train's own ψ: the same best validation loss
+    torch.set_num_threads(1)
+    report = training.train(training.TrainConfig(
+        data=str(tmp_path / "shipped-150.zarr"), out=str(tmp_path / "w"), threads=1,
+        epochs_phi=1), log=lambda line: None)
+    shipped = next(iter(runs.values()))
+    assert abs(shipped["best_val_loss"] - report["fit"]["psi"]["best_val_loss"]) < 1e-6

@@ -101,6 +101,9 @@ def test_ray_engine_equals_serial(tmp_path, serial, finished, ray_two_cpus, work
     summary = json.loads((tmp_path / "job.json").read_text())
     info = summary["workers"]
     assert len(info) == workers and all(w["calls"] > 0 for w in info)
+    # the workers' CPU while evaluating, and the coordinator's over the job graph
+    assert all(0 < w["cpu_s"] <= w["busy_s"] * 1.05 + 0.05 for w in info)
+    assert 0 < summary["driver_cpu_s"]
     # The searches ran as two groups with alternating rounds; the greedy and tree searches
     # of a pile share its first evaluation, which the later group took from the earlier
     # one's round in flight: every entry was still computed once, as in one process.
@@ -555,3 +558,56 @@ def test_sigterm_stops_a_run_with_one_line_and_a_resumable_state(tmp_path):
     assert r.returncode == 0, r.stderr
     assert json.loads((tmp_path / "out" / "job.json").read_text())["previous_runs"][-1][
         "interrupted"] is True
+
+
+class _Workers:
+    """A backend of ``n`` workers, for the batch arithmetic alone."""
+
+    def __init__(self, n):
+        self.n = n
+
+    def __len__(self):
+        return self.n
+
+
+@pytest.mark.parametrize(("n_items", "per", "workers", "sizes"), [
+    (150, 64, 2, [38, 38, 38, 36]),  # not 64, 64, 22: no worker holds the last batch alone
+    (35, 17, 2, [9, 9, 9, 8]),
+    (20, 17, 2, [10, 10]),
+    (3, 17, 2, [2, 1]),
+    (1, 17, 2, [1]),
+    (150, 64, 1, [64, 64, 22]),  # one worker keeps the largest batches
+    (10, 17, 3, [4, 4, 2]),
+])
+def test_batches_are_dealt_evenly_over_the_workers(n_items, per, workers, sizes):
+    c = coord_mod.Coordinator(_Workers(workers), model_id="m", vturn_id="v", batch_rows=per)
+    step = c._batches(n_items, 1.0)
+    got = [min(step, n_items - i) for i in range(0, n_items, step)]
+    assert got == sizes
+    assert max(got) <= per
+
+
+def _sleep_then_pid(model, vturn, seconds):
+    import time
+
+    time.sleep(seconds)
+    return os.getpid()
+
+
+def test_a_batch_goes_to_the_worker_with_the_least_work_in_flight(ray_two_cpus, table):
+    from wlplan.workers.pool import WorkerPool
+
+    pool = WorkerPool(MODEL, table, workers=2)
+    try:
+        big = pool.submit("call", _sleep_then_pid, 1.5, cost=10)
+        small = [pool.submit("call", _sleep_then_pid, 0.0, cost=1) for _ in range(3)]
+        pid_big, *pids = pool.gather([big, *small])
+        # the three small ones all queue behind nothing, on the other worker
+        assert len(set(pids)) == 1 and pids[0] != pid_big
+        # with nothing in flight, the next in turn takes the next call
+        a, b = pool.gather([pool.submit("call", _sleep_then_pid, 0.3, cost=1)
+                            for _ in range(2)])
+        assert a != b
+        assert pool._load == {0: 0.0, 1: 0.0} and not pool._owed
+    finally:
+        pool.shutdown()
