@@ -1,6 +1,6 @@
 """Serial search vs the distributed engine, side by side in one run (docs/benchmarks.md).
 
-    python benchmarks/bench_engine.py [--quick] [--model neural|oracle]
+    python benchmarks/bench_engine.py [--quick] [--model neural|oracle] [--repeat K]
 
 (a) pile 0, tree d = 4, N = 15: the serial evaluator (the paper's way) against
     the engine with 1 and 2 Ray workers, same job, same machine, one run.
@@ -10,7 +10,9 @@
     × the workers) against the in-process figure of one search (pile 3, d = 4,
     as bench_floor.py times it) in the same run, and 1 → 2 workers' speed-up of
     the job graph, each beside the engine-speed issue's goal (printed, not
-    enforced: ≤ ×1.25, ≥ ×1.7).
+    enforced: ≤ ×1.25, ≥ ×1.7). ``--repeat K`` runs (b) K times, 1 and 2 workers
+    alternating, and reports each pair's speed-up and the medians: this machine's
+    speed moves by more than these ratios' margins within minutes.
 Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import tempfile
 import threading
 import time
@@ -184,9 +187,13 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="tiny smoke-test budget")
     ap.add_argument("--model", choices=("neural", "oracle"), default="neural")
+    ap.add_argument("--repeat", type=int, default=1, metavar="K",
+                    help="run (b) K times, 1 and 2 workers alternating; medians are reported")
     ap.add_argument("--serial-from", nargs=2, type=float, metavar=("SECONDS", "PREDICTIONS"),
                     help="reuse a serial measurement of (a) instead of timing it again")
     args = ap.parse_args(argv)
+    if args.repeat < 1:
+        ap.error(f"--repeat must be at least 1, got {args.repeat}")
 
     import numpy as np
     from wlplan.engine.loaders import load_model
@@ -234,15 +241,21 @@ def main(argv=None) -> int:
         job_b = {"model": args.model, "horizon": horizon,
                  "sweep": [{"piles": piles, "strategies": ["tree"], "depths": depths}]}
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
-        plans_b, graphs = {}, {}
-        for workers in (1, 2):
-            r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}", own_ray=not args.quick)
-            plans_b[workers] = r["plans"]
-            graphs[workers] = r["graph"]
-            core_ms[workers] = (r["busy_all"] / max(r["computed"], 1) * 1e3,
-                                r["graph"] * workers / max(r["computed"], 1) * 1e3)
+        plans_b, graphs = {}, {1: [], 2: []}
+        for k, workers in ((k, w) for k in range(args.repeat) for w in (1, 2)):
+            r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}-{k}",
+                        own_ray=not args.quick)
+            if workers in plans_b and (plans_b[workers].keys() != r["plans"].keys() or not all(
+                    _same_plan(plans_b[workers][lb], r["plans"][lb]) for lb in r["plans"])):
+                wrong.append(f"(b) {workers} worker(s): run {k + 1} planned unlike run 1")
+            plans_b.setdefault(workers, r["plans"])
+            graphs[workers].append(r["graph"])
+            core_ms.setdefault(workers, []).append(
+                (r["busy_all"] / max(r["computed"], 1) * 1e3,
+                 r["graph"] * workers / max(r["computed"], 1) * 1e3))
             est = r["requested"] * per_pred
-            print(f"    engine, {workers} worker(s): {r['wall']:8.2f} s end to end (job graph "
+            run = f" (run {k + 1} of {args.repeat})" if args.repeat > 1 else ""
+            print(f"    engine, {workers} worker(s){run}: {r['wall']:8.2f} s end to end (job graph "
                   f"{r['graph']:.1f} s)  {r['searches']} "
                   f"searches, requested {r['requested']}, computed {r['computed']} "
                   f"(hit rate {r['hit_rate']:.0%}), {r['requested'] / r['wall']:.0f} "
@@ -260,11 +273,18 @@ def main(argv=None) -> int:
             print("        memory at peak, MB: " + ", ".join(f"{k} {v:.0f}" for k, v in split))
         ms = _in_process_ms(model, table, pile=3 if not args.quick else 0, depth=depth,
                             horizon=horizon)
-        busy2, graph2 = core_ms[2]
-        print(f"    core-ms per computed prediction, 2 workers: {busy2:.3f} busy, {graph2:.3f} "
-              f"job graph x 2 cores; in-process (pile {3 if not args.quick else 0}, this run) "
-              f"{ms:.3f}: x{busy2 / ms:.2f} busy, x{graph2 / ms:.2f} job graph (goal <= x1.25)")
-        print(f"    1 -> 2 workers: job graph x{graphs[1] / graphs[2]:.2f} (goal >= x1.7)")
+        busy2 = statistics.median(b for b, _ in core_ms[2])
+        graph2 = statistics.median(g for _, g in core_ms[2])
+        of = f" (median of {args.repeat} runs)" if args.repeat > 1 else ""
+        print(f"    core-ms per computed prediction, 2 workers{of}: {busy2:.3f} busy, "
+              f"{graph2:.3f} job graph x 2 cores; in-process (pile "
+              f"{3 if not args.quick else 0}, this run) {ms:.3f}: x{busy2 / ms:.2f} busy, "
+              f"x{graph2 / ms:.2f} job graph (goal <= x1.25)")
+        ratios = [one / two for one, two in zip(graphs[1], graphs[2], strict=True)]
+        each = (" (each run's pair: " + ", ".join(f"x{x:.2f}" for x in ratios) + ")"
+                if args.repeat > 1 else "")
+        print(f"    1 -> 2 workers: job graph x{statistics.median(ratios):.2f}{each} "
+              "(goal >= x1.7)")
         if plans_b[1].keys() != plans_b[2].keys() or not all(
                 _same_plan(plans_b[1][k], plans_b[2][k]) for k in plans_b[1]):
             wrong.append("(b): 1 and 2 workers planned differently")

@@ -26,9 +26,10 @@ def test_search_benchmark():
 
 @pytest.mark.slow
 def test_engine_benchmark():
-    r = bench("bench_engine.py", "--quick", "--model", "oracle")
+    r = bench("bench_engine.py", "--quick", "--model", "oracle", "--repeat", "2")
     assert r.returncode == 0, r.stderr
     assert "serial evaluator" in r.stdout and "peak memory" in r.stdout
+    assert "each run's pair" in r.stdout and "the coordinator" in r.stdout
     # the script compares the engine's plans with the serial plan and exits 1 if they differ
     assert "check: every engine plan equals the serial plan" in r.stdout
 
