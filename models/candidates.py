@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from wlplan.models.scenario import (
     DIG_REGION,
+    DUMP_TIME,
     NORMALISATION,
     WEIGHTS,
     Normalisation,
@@ -65,10 +66,24 @@ class Candidates:
 
     def cost(self, strategy: str, settings: Settings) -> np.ndarray:
         """One-step evaluation function per candidate, [I] (paper §4.4.1–4.4.3)."""
-        p = self.performance(settings.norm)
         w = np.asarray(settings.weights)
         if strategy == "max-loading":
-            return p["load"] @ w  # Q_loading
+            return self.performance(settings.norm)["load"] @ w  # Q_loading
         if strategy == "nominal":
+            p = self.performance(settings.norm)
             return (p["vturn1"] + p["vturn2"]) @ w  # Q_nominal
-        return sum(p.values()) @ w  # Q_greedy = wᵀP, the unit of Eq. Q
+        return _summed_performance(self.load, self.vturn, settings.norm) @ w  # Q_greedy = wᵀP
+
+
+def _summed_performance(load: np.ndarray, vturn: np.ndarray, norm) -> np.ndarray:
+    """``sum(performance(load, vturn, norm).values())`` [I, 3], bit for bit (the search's
+    tie-breaks depend on the last bits): the same divisions, added in the same order —
+    load, V-turn 1, V-turn 2, dump —, without the four [I, 3] stacks. The search scores
+    every state it is answered this way, in the coordinator (a test pins the equality)."""
+    p = np.empty((len(load), 3))
+    # the other subtasks' mass terms and the dump's work are zeros: adding them is exact
+    p[:, 0] = norm.M0 / np.maximum(load[:, 0], norm.M_min)
+    p[:, 1] = load[:, 1] / norm.T0 + vturn[:, 0] / norm.T0 + vturn[:, 2] / norm.T0 + (
+        DUMP_TIME / norm.T0)
+    p[:, 2] = load[:, 2] / norm.W0 + vturn[:, 1] / norm.W0 + vturn[:, 3] / norm.W0
+    return p

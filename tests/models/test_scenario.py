@@ -30,3 +30,27 @@ def test_candidate_rows_round_trip_bit_for_bit():
     for name in ("poses", "a_load", "load", "vturn"):
         assert np.array_equal(getattr(back, name), getattr(c, name))
     assert c.to_rows().shape == (3, 14) and len(Candidates.from_rows(np.zeros((0, 14)))) == 0
+
+
+def test_greedy_cost_is_the_summed_performance_bit_for_bit():
+    """Candidates.cost("greedy") adds the subtasks' P without stacking them: the same
+    numbers as sum(performance(...).values()) @ w to the last bit, tiny masses included."""
+    import numpy as np
+    from wlplan.models.candidates import Candidates, Settings
+    from wlplan.models.scenario import NORMALISATION, performance
+
+    rng = np.random.default_rng(7)
+    n = 2000
+    load = np.column_stack([rng.uniform(0, 6000, n), rng.uniform(5, 20, n), rng.uniform(1e5, 9e5, n)])
+    load[:50, 0] = rng.uniform(0, NORMALISATION.M_min, 50)  # under M_min: clipped
+    load[50:60] = 0.0
+    vturn = np.column_stack([rng.uniform(5, 40, n), rng.uniform(1e5, 2e6, n),
+                             rng.uniform(5, 40, n), rng.uniform(1e5, 2e6, n)])
+    c = Candidates(np.zeros((n, 3)), np.zeros((n, 4)), load, vturn)
+    for w in ((1.0, 1.0, 1.0), (2.0, 1.0, 4.0), (2.0, 4.0, 1.0), (0.3, 7.1, 0.01)):
+        s = Settings(weights=w)
+        ref = sum(performance(load, vturn, s.norm).values()) @ np.asarray(w)
+        assert np.array_equal(c.cost("greedy", s), ref)
+        for k in (1, 3, 17):  # the search's own batch sizes
+            part = Candidates(c.poses[:k], c.a_load[:k], load[:k].copy(), vturn[:k].copy())
+            assert np.array_equal(part.cost("greedy", s), ref[:k])
