@@ -41,7 +41,8 @@ def test_greedy_cost_is_the_summed_performance_bit_for_bit():
 
     rng = np.random.default_rng(7)
     n = 2000
-    load = np.column_stack([rng.uniform(0, 6000, n), rng.uniform(5, 20, n), rng.uniform(1e5, 9e5, n)])
+    load = np.column_stack([rng.uniform(0, 6000, n), rng.uniform(5, 20, n),
+                            rng.uniform(1e5, 9e5, n)])
     load[:50, 0] = rng.uniform(0, NORMALISATION.M_min, 50)  # under M_min: clipped
     load[50:60] = 0.0
     vturn = np.column_stack([rng.uniform(5, 40, n), rng.uniform(1e5, 2e6, n),
