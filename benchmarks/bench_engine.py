@@ -77,6 +77,11 @@ def _same_plan(a: list[tuple], b: list[tuple]) -> bool:
                 and np.allclose(a[:, 7], b[:, 7], rtol=1e-6, atol=0))
 
 
+def _same_plans(a: dict, b: dict) -> bool:
+    """The same searches, each with the same decisions (:func:`_same_plan`)."""
+    return a.keys() == b.keys() and all(_same_plan(a[k], b[k]) for k in a)
+
+
 def _descendants(root: int) -> list[int]:
     """``root`` and every process below it (embedded Ray's raylet, GCS, object store and
     workers are all children of the driver)."""
@@ -245,8 +250,7 @@ def main(argv=None) -> int:
         for k, workers in ((k, w) for k in range(args.repeat) for w in (1, 2)):
             r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}-{k}",
                         own_ray=not args.quick)
-            if workers in plans_b and (plans_b[workers].keys() != r["plans"].keys() or not all(
-                    _same_plan(plans_b[workers][lb], r["plans"][lb]) for lb in r["plans"])):
+            if workers in plans_b and not _same_plans(plans_b[workers], r["plans"]):
                 wrong.append(f"(b) {workers} worker(s): run {k + 1} planned unlike run 1")
             plans_b.setdefault(workers, r["plans"])
             graphs[workers].append(r["graph"])
@@ -285,8 +289,7 @@ def main(argv=None) -> int:
                 if args.repeat > 1 else "")
         print(f"    1 -> 2 workers: job graph x{statistics.median(ratios):.2f}{each} "
               "(goal >= x1.7)")
-        if plans_b[1].keys() != plans_b[2].keys() or not all(
-                _same_plan(plans_b[1][k], plans_b[2][k]) for k in plans_b[1]):
+        if not _same_plans(plans_b[1], plans_b[2]):
             wrong.append("(b): 1 and 2 workers planned differently")
     if serial_plan is None:
         # no serial plan to hold (a) against; the two engine runs still must agree

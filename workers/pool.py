@@ -357,8 +357,8 @@ class WorkerPool:
     def submit(self, method: str, *args, cost: float = 1.0):
         """Send one batch to the actor with the least work in flight, ties to the next in
         turn; returns a future. ``cost``: the batch's work in any unit shared by all
-        calls (the backends give its states: an evaluated state and a Φ expansion cost
-        about the same, 2.6 and 3.0 ms on dev-2). With two groups of searches in flight,
+        calls (the backends give its states: evaluating a state and expanding one cost
+        about the same). With two groups of searches in flight,
         a round's batches then fill in behind what each worker still has of the other
         group's, instead of queueing behind the busier one."""
         import ray
