@@ -49,7 +49,7 @@ class Heightfield:
     @property
     def extent(self) -> tuple[float, float, float, float]:
         """(x_min, x_max, y_min, y_max) of the map's outer cell edges, metres."""
-        ny, nx = self.z.shape
+        ny, nx = self.shape
         h = self.cell / 2
         x0, y0 = self.origin
         return (x0 - h, x0 + (nx - 1) * self.cell + h, y0 - h, y0 + (ny - 1) * self.cell + h)
@@ -84,6 +84,23 @@ class Heightfield:
             object.__setattr__(out, name, value)
         return out
 
+    def patched(self, r0: int, c0: int, box: np.ndarray) -> Heightfield:
+        """:meth:`with_box`, with the heights made only where they are read.
+
+        The state is held as this one and the box (a few KB against the map's 230 KB):
+        the coordinator rebuilds every child a worker sends and every one the cache
+        hits, yet reads none of their heights, and a batch of them pickles to the
+        workers as each distinct ancestor's map once plus the boxes. ``z`` is the
+        ancestor's map copied once with the boxes set in order, kept on first use.
+        """
+        box = np.asarray(box, np.float32).view()  # a read-only view: the caller's stays as it is
+        _check_heights(box)
+        ny, nx = self.shape
+        if not (0 <= r0 and 0 <= c0 and r0 + box.shape[0] <= ny and c0 + box.shape[1] <= nx):
+            raise ValueError(f"box {box.shape} at ({r0}, {c0}) is off the {ny} x {nx} map")
+        box.flags.writeable = False
+        return _Patched._make(self, int(r0), int(c0), box, self.origin, self.cell)
+
     def cell_centres(self) -> tuple[np.ndarray, np.ndarray]:
         """World x [nx] and y [ny] of the cell centres, metres."""
         ny, nx = self.z.shape
@@ -91,10 +108,66 @@ class Heightfield:
         return x, self.origin[1] + self.cell * np.arange(ny)
 
 
+class _Patched(Heightfield):
+    """A state held as its parent state and the box [h, w] m set at (r0, c0)
+    (:meth:`Heightfield.patched`); ``z`` [ny, nx] is made on first read and kept."""
+
+    @property
+    def z(self) -> np.ndarray:
+        d = self.__dict__
+        z = d.get("_z")
+        if z is None:
+            chain, node = [], self  # the boxes up to the nearest state whose map exists
+            while isinstance(node, _Patched) and node.__dict__.get("_z") is None:
+                chain.append(node)
+                node = node.__dict__["_base"]
+            z = node.z.copy()
+            for link in reversed(chain):
+                r0, c0, box = link.__dict__["_at"]
+                z[r0 : r0 + box.shape[0], c0 : c0 + box.shape[1]] = box
+            z.flags.writeable = False
+            d["_z"] = z
+        return z
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.__dict__["_shape"]
+
+    @classmethod
+    def _make(cls, base, r0, c0, box, origin, cell, digests=None) -> _Patched:
+        out = object.__new__(cls)
+        d = out.__dict__
+        d["_base"], d["_at"], d["_shape"] = base, (r0, c0, box), base.shape
+        d["origin"], d["cell"] = origin, cell
+        if digests is not None:
+            d["_content_hash"], d["_entry_digest"] = digests
+        return out
+
+    def __reduce__(self):
+        # The parent and the box, never the made map: states that share ancestors pickle
+        # (into one bundle for the workers) with each ancestor's map once.
+        d = self.__dict__
+        digests = (d["_content_hash"], d["_entry_digest"]) if "_content_hash" in d else None
+        # The box goes in-band, as bytes: an array would be an out-of-band buffer of Ray's
+        # serialiser, whose per-buffer cost is many times a small box's copy.
+        r0, c0, box = d["_at"]
+        return _patched_from_bytes, (d["_base"], r0, c0, box.tobytes(), box.shape, self.origin,
+                                     self.cell, digests)
+
+
+def _patched_from_bytes(base, r0, c0, data, shape, origin, cell, digests) -> _Patched:
+    """Inverse of ``_Patched.__reduce__``."""
+    box = np.frombuffer(data, np.float32).reshape(shape)  # read-only: it views ``data``
+    return _Patched._make(base, r0, c0, box, origin, cell, digests)
+
+
 def _check_heights(z: np.ndarray) -> None:
     """Heights [m] that a state may hold: real, finite, in [0, MAX_HEIGHT]."""
     if not np.issubdtype(z.dtype, np.number) or np.issubdtype(z.dtype, np.complexfloating):
         raise InputError(f"heightfield must hold real numbers, got dtype {z.dtype}")
+    # Two passes where all is well (a NaN fails both comparisons); the error's details below.
+    if z.size == 0 or (z.min() >= 0 and z.max() <= MAX_HEIGHT):
+        return
     bad = ~np.isfinite(z)
     if bad.any():
         iy, ix = np.argwhere(bad)[0]

@@ -10,8 +10,10 @@ pickled per call.
 from __future__ import annotations
 
 import os
+import pickle
 import time
 
+import numpy as np
 import ray
 from wlplan.models.digest import state_digests
 from wlplan.workers import evaluation
@@ -88,6 +90,7 @@ class EvaluationWorker:
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
         self.cpu_s = 0.0  # this process's CPU time while evaluating (busy_s less the waits)
+        self._known_settings: dict[bytes, object] = {}
 
     def _states(self, bundle_refs: list, picks: list) -> list:
         """The batch's pile states from their object-store bundles (WorkerPool.put)."""
@@ -97,7 +100,19 @@ class EvaluationWorker:
         self.fetch_s += time.perf_counter() - t0
         return states
 
+    def _settings(self, settings):
+        """Settings as sent: the object, or its pickle (``workers.backends``), unpickled
+        once per distinct one."""
+        if not isinstance(settings, bytes):
+            return settings
+        known = self._known_settings.get(settings)
+        if known is None:
+            known = self._known_settings[settings] = pickle.loads(settings)
+        return known
+
     def evaluate(self, bundle_refs: list, picks: list, settings) -> list:
+        """Candidate rows per state; ``settings`` a Settings or its pickle."""
+        settings = self._settings(settings)
         states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.evaluate_states(self.model, self.vturn, states, settings)
@@ -109,7 +124,12 @@ class EvaluationWorker:
         _release_memory()
         return out
 
-    def expand(self, bundle_refs: list, picks: list, poses, a_load) -> list:
+    def expand(self, bundle_refs: list, picks: list, poses, a_load=None) -> list:
+        """Each child's patch; ``poses`` [K, 3] and ``a_load`` [K, 4], or, without
+        ``a_load``, both as the bytes of one [K, 7] float64 block (``workers.backends``)."""
+        if a_load is None:
+            block = np.frombuffer(poses, np.float64).reshape(-1, 7)
+            poses, a_load = block[:, :3], block[:, 3:]
         states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.expand_states(self.model, states, poses, a_load)

@@ -9,9 +9,19 @@ back their answers, candidate rows per state or the children
 
 from __future__ import annotations
 
+import functools
+import pickle
+
 import numpy as np
 from wlplan.models.candidates import Settings
 from wlplan.workers import evaluation
+
+
+@functools.lru_cache(maxsize=64)
+def _settings_bytes(settings: Settings) -> bytes:
+    """``settings`` pickled once: Ray pickles a dataclass argument anew on every call
+    (~0.2 ms), bytes go as they are; the actor unpickles each distinct one once."""
+    return pickle.dumps(settings)
 
 
 class LocalBackend:
@@ -62,14 +72,20 @@ class RayBackend:
         return len(self.pool)
 
     def evaluate(self, batches):
+        states = self._put([b[0] for b in batches])
         return "evaluate", batches, [
-            self.pool.submit("evaluate", *self._put(states), s, cost=len(states))
-            for states, s in batches]
+            self.pool.submit("evaluate", refs, picks, _settings_bytes(s), cost=len(picks))
+            for (refs, picks), (_, s) in zip(states, batches, strict=True)]
 
     def expand(self, batches):
+        states = self._put([b[0] for b in batches])
+        # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
+        # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
         return "expand", batches, [
-            self.pool.submit("expand", *self._put(states), p, a, cost=len(states))
-            for states, p, a in batches]
+            self.pool.submit("expand", refs, picks,
+                             np.column_stack([p, a]).astype(np.float64).tobytes(),
+                             cost=len(picks))
+            for (refs, picks), (_, p, a) in zip(states, batches, strict=True)]
 
     def gather(self, pending):
         kind, batches, futs = pending
@@ -81,8 +97,11 @@ class RayBackend:
         return [[evaluation.rebuild_child(h, patch) for h, patch in zip(b[0], g, strict=True)]
                 for b, g in zip(batches, got, strict=True)]
 
-    def _put(self, states) -> tuple[list, list]:
-        return self.pool.put([(self.state_key(h), h) for h in states])
+    def _put(self, batches: list[list]) -> list[tuple[list, list]]:
+        """(bundle references, picks) per batch of states, all of a round's new states put
+        as one bundle (``WorkerPool.put``)."""
+        return self.pool.put_batches([[(self.state_key(h), h) for h in states]
+                                      for states in batches])
 
     def end_round(self) -> None:
         self.pool.end_round()

@@ -103,9 +103,10 @@ def child_of(parent: Heightfield, state: Heightfield) -> Child:
 def rebuild_child(parent: Heightfield, patch: tuple) -> Child:
     """The child a worker sent as ``(r0, r1, c0, c1, box, digests)`` (``diff_patch`` plus
     ``models.digest.state_digests``): the parent with the box set, its digests attached
-    as sent (they are of the same bytes)."""
+    as sent (they are of the same bytes). Its heights are made where they are read
+    (``Heightfield.patched``): the coordinator reads none."""
     r0, _, c0, _, box, sent = patch
-    state = parent.with_box(r0, c0, box)
+    state = parent.patched(r0, c0, box)
     remember_digests(state, sent)
     return Child(state, r0, c0, box)
 

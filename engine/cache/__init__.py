@@ -88,7 +88,7 @@ class StateCache:
             return None
         box, attrs = hit
         try:
-            child = like.with_box(*attrs["at"], box)
+            child = like.patched(*attrs["at"], box)
             known = attrs.get("state")
             if known is not None:  # put by this process: the digests are the child's
                 remember_digests(child, (known, attrs["h"]))
