@@ -95,7 +95,7 @@ class EvaluationWorker:
     def _states(self, bundle_refs: list, picks: list) -> list:
         """The batch's pile states from their object-store bundles (WorkerPool.put)."""
         t0 = time.perf_counter()
-        bundles = ray.get(bundle_refs)
+        bundles = [pickle.loads(b) if isinstance(b, bytes) else b for b in ray.get(bundle_refs)]
         states = [bundles[b][i] for b, i in picks]
         self.fetch_s += time.perf_counter() - t0
         return states
@@ -110,8 +110,9 @@ class EvaluationWorker:
             known = self._known_settings[settings] = pickle.loads(settings)
         return known
 
-    def evaluate(self, bundle_refs: list, picks: list, settings) -> list:
-        """Candidate rows per state; ``settings`` a Settings or its pickle."""
+    def evaluate(self, bundle_refs: list, picks: list, settings) -> tuple:
+        """Candidate rows per state (``evaluation.pack_rows``); ``settings`` a Settings or
+        its pickle."""
         settings = self._settings(settings)
         states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -122,11 +123,12 @@ class EvaluationWorker:
         self.rows += sum(len(r) for r in out)
         del states
         _release_memory()
-        return out
+        return evaluation.pack_rows(out)
 
-    def expand(self, bundle_refs: list, picks: list, poses, a_load=None) -> list:
-        """Each child's patch; ``poses`` [K, 3] and ``a_load`` [K, 4], or, without
-        ``a_load``, both as the bytes of one [K, 7] float64 block (``workers.backends``)."""
+    def expand(self, bundle_refs: list, picks: list, poses, a_load=None) -> tuple:
+        """Each child's patch (``evaluation.pack_patches``); ``poses`` [K, 3] and
+        ``a_load`` [K, 4], or, without ``a_load``, both as the bytes of one [K, 7] float64
+        block (``workers.backends``)."""
         if a_load is None:
             block = np.frombuffer(poses, np.float64).reshape(-1, 7)
             poses, a_load = block[:, :3], block[:, 3:]
@@ -142,7 +144,7 @@ class EvaluationWorker:
                    for p, h in zip(states, out, strict=True)]
         del states, out
         _release_memory()
-        return patches
+        return evaluation.pack_patches(patches)
 
     def call(self, fn, *args):
         """``fn(model, vturn, *args)`` with this worker's model and table: the job's other

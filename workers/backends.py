@@ -91,10 +91,11 @@ class RayBackend:
         kind, batches, futs = pending
         got = self.pool.gather(futs)
         if kind == "evaluate":
-            return got
+            return [evaluation.unpack_rows(g) for g in got]
         # Workers send back only the changed box of each child and its digests
         # (workers.evaluation.diff_patch, digests).
-        return [[evaluation.rebuild_child(h, patch) for h, patch in zip(b[0], g, strict=True)]
+        return [[evaluation.rebuild_child(h, patch)
+                 for h, patch in zip(b[0], evaluation.unpack_patches(g), strict=True)]
                 for b, g in zip(batches, got, strict=True)]
 
     def _put(self, batches: list[list]) -> list[tuple[list, list]]:

@@ -117,3 +117,42 @@ def apply_patch(parent: np.ndarray, patch: tuple) -> np.ndarray:
     z = np.array(parent, copy=True)
     z[r0:r1, c0:c1] = box
     return z
+
+
+# --- how a batch's answer travels back from a worker ----------------------------------
+# Ray sends each array of a return value as a buffer of its own, at a cost per buffer many
+# times a small array's copy; a batch's answer goes as one array and a few numbers.
+
+
+def pack_rows(rows: list[np.ndarray]) -> tuple[np.ndarray, list[int]]:
+    """A batch's candidate rows, one [I_k, ROW] array per state, as one [ΣI, ROW] array and
+    the I_k."""
+    counts = [len(r) for r in rows]
+    flat = np.concatenate(rows + [np.zeros((0, ROW))]).astype(np.float64, copy=False)
+    return flat, counts
+
+
+def unpack_rows(packed: tuple[np.ndarray, list[int]]) -> list[np.ndarray]:
+    """Inverse of :func:`pack_rows` (views into the one array)."""
+    flat, counts = packed
+    ends = np.cumsum(counts)
+    return [flat[e - n : e] for n, e in zip(counts, ends, strict=True)]
+
+
+def pack_patches(patches: list[tuple]) -> tuple[list[tuple], np.ndarray]:
+    """Patches ``(r0, r1, c0, c1, box, digests)`` as their numbers and digests, and every
+    box's heights end to end in one float32 array."""
+    meta = [(r0, r1, c0, c1, digests) for r0, r1, c0, c1, _, digests in patches]
+    flat = np.concatenate([np.ravel(p[4]) for p in patches] + [np.zeros(0, np.float32)])
+    return meta, flat.astype(np.float32, copy=False)
+
+
+def unpack_patches(packed: tuple[list[tuple], np.ndarray]) -> list[tuple]:
+    """Inverse of :func:`pack_patches`: the boxes as views into the one array."""
+    meta, flat = packed
+    out, at = [], 0
+    for r0, r1, c0, c1, digests in meta:
+        n = (r1 - r0) * (c1 - c0)
+        out.append((r0, r1, c0, c1, flat[at : at + n].reshape(r1 - r0, c1 - c0), digests))
+        at += n
+    return out

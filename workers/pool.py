@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import os
+import pickle
 import sys
 import time
 
@@ -298,7 +299,9 @@ class WorkerPool:
             else:
                 found[key] = at
         if new:
-            ref = ray.put(tuple(hf for _, hf in new))
+            # pickled here, by the C pickler: Ray's cloudpickle calls back into Python for
+            # every object of a bundle (a state, its parent, ...), twice the time
+            ref = ray.put(pickle.dumps(tuple(hf for _, hf in new), protocol=5))
             for i, (key, _) in enumerate(new):
                 found[key] = (ref, i)
         refs, slot = [], {}

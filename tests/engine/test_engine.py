@@ -611,3 +611,18 @@ def test_a_batch_goes_to_the_worker_with_the_least_work_in_flight(ray_two_cpus, 
         assert pool._load == {0: 0.0, 1: 0.0} and not pool._owed
     finally:
         pool.shutdown()
+
+
+def test_a_batch_answer_travels_as_one_array_and_comes_back_the_same():
+    from wlplan.workers import evaluation
+
+    rng = np.random.default_rng(2)
+    rows = [rng.normal(size=(n, 14)) for n in (3, 0, 5)]
+    back = evaluation.unpack_rows(evaluation.pack_rows(rows))
+    assert [r.shape for r in back] == [(3, 14), (0, 14), (5, 14)]
+    assert all(np.array_equal(a, b) for a, b in zip(rows, back, strict=True))
+    patches = [(1, 3, 4, 7, rng.uniform(0, 2, (2, 3)).astype(np.float32), ("h1", "c1")),
+               (0, 0, 0, 0, np.zeros((0, 0), np.float32), ("h2", "c2"))]
+    got = evaluation.unpack_patches(evaluation.pack_patches(patches))
+    for a, b in zip(patches, got, strict=True):
+        assert a[:4] == b[:4] and a[5] == b[5] and np.array_equal(a[4], b[4])
