@@ -73,18 +73,21 @@ class RayBackend:
 
     def evaluate(self, batches):
         states = self._put([b[0] for b in batches])
+        self.pool.settle()
         return "evaluate", batches, [
-            self.pool.submit("evaluate", refs, picks, _settings_bytes(s), cost=len(picks))
+            self.pool.submit("evaluate", refs, picks, _settings_bytes(s), cost=len(picks),
+                             settle=False)
             for (refs, picks), (_, s) in zip(states, batches, strict=True)]
 
     def expand(self, batches):
         states = self._put([b[0] for b in batches])
+        self.pool.settle()
         # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
         # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
         return "expand", batches, [
             self.pool.submit("expand", refs, picks,
                              np.column_stack([p, a]).astype(np.float64).tobytes(),
-                             cost=len(picks))
+                             cost=len(picks), settle=False)
             for (refs, picks), (_, p, a) in zip(states, batches, strict=True)]
 
     def gather(self, pending):

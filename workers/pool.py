@@ -374,20 +374,27 @@ class WorkerPool:
             actor = self._start(i)
             self._starting.append((actor, actor.info.remote()))
 
-    def submit(self, method: str, *args, cost: float = 1.0):
+    def settle(self) -> None:
+        """Forget the load of the calls that have finished (one ``ray.wait``): before a
+        round's batches are placed, not before each."""
+        import ray
+
+        if self._owed:
+            done, _ = ray.wait(list(self._owed), num_returns=len(self._owed), timeout=0,
+                               fetch_local=False)
+            for fut in done:
+                self._settle(fut)
+
+    def submit(self, method: str, *args, cost: float = 1.0, settle: bool = True):
         """Send one batch to the actor with the least work in flight, ties to the next in
         turn; returns a future. ``cost``: the batch's work in any unit shared by all
         calls (the backends give its states: evaluating a state and expanding one cost
         about the same). With two groups of searches in flight,
         a round's batches then fill in behind what each worker still has of the other
-        group's, instead of queueing behind the busier one."""
-        import ray
-
-        if self._owed:  # drop the calls that have finished
-            done, _ = ray.wait(list(self._owed), num_returns=len(self._owed), timeout=0,
-                               fetch_local=False)
-            for fut in done:
-                self._settle(fut)
+        group's, instead of queueing behind the busier one. ``settle=False``: the caller
+        has just called :meth:`settle` for a run of submits."""
+        if settle:
+            self.settle()
         n = len(self.actors)
         i = min(range(n), key=lambda j: (self._load.get((self._next + j) % n, 0.0), j))
         i = (self._next + i) % n

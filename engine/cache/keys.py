@@ -9,6 +9,8 @@ transposed action orders and whole depth sweeps all land on the same entries.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from wlplan.models.candidates import Settings
 from wlplan.models.digest import (  # noqa: F401 - the state recipe, exported from here too
@@ -24,7 +26,16 @@ CACHE_FORMAT = "wlplan-cache-2"  # part of every key, and the store's format att
 
 
 def eval_key(state: str, model_id: str, vturn_id: str, settings: Settings) -> str:
-    return digest(repr((CACHE_FORMAT, "eval", state, model_id, vturn_id, settings)))
+    # repr((CACHE_FORMAT, "eval", state, model_id, vturn_id, settings)), with the settings'
+    # repr made once per distinct settings (a dataclass repr is ~10 µs, and the coordinator
+    # keys every state every search asks for)
+    return digest(f"({CACHE_FORMAT!r}, 'eval', {state!r}, {model_id!r}, {vturn_id!r}, "
+                  f"{_settings_repr(settings)})")
+
+
+@functools.lru_cache(maxsize=256)
+def _settings_repr(settings: Settings) -> str:
+    return repr(settings)
 
 
 def expand_key(state: str, model_id: str, pose: np.ndarray, a_load: np.ndarray) -> str:

@@ -26,6 +26,12 @@ def test_keys_depend_on_everything_an_answer_depends_on():
     assert base != eval_key(h, "model-a", "vturn-a", Settings(weights=(2.0, 1.0, 4.0)))
     p, a = np.array([0.0, 1.0, 1.5]), np.array(A_LOAD_INITIAL)
     assert expand_key(h, "m", p, a) != expand_key(h, "m", p, a * 0.5)
+    # the recipe every store written so far holds: the key tuple's repr, hashed
+    from wlplan.engine.cache.keys import CACHE_FORMAT, digest
+
+    fixed = Settings(fixed_action=(1.0, 2.0, 0.5, 0.25))
+    assert eval_key(h, "model-a", "vt'a", fixed) == digest(
+        repr((CACHE_FORMAT, "eval", h, "model-a", "vt'a", fixed)))
 
 
 def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
