@@ -95,24 +95,21 @@ class EvaluationWorker:
     def _states(self, bundle_refs: list, picks: list) -> list:
         """The batch's pile states from their object-store bundles (WorkerPool.put)."""
         t0 = time.perf_counter()
-        bundles = [pickle.loads(b) if isinstance(b, bytes) else b for b in ray.get(bundle_refs)]
+        bundles = [pickle.loads(b) for b in ray.get(bundle_refs)]  # pickled by WorkerPool.put
         states = [bundles[b][i] for b, i in picks]
         self.fetch_s += time.perf_counter() - t0
         return states
 
-    def _settings(self, settings):
-        """Settings as sent: the object, or its pickle (``workers.backends``), unpickled
-        once per distinct one."""
-        if not isinstance(settings, bytes):
-            return settings
+    def _settings(self, settings: bytes):
+        """Settings from their pickle (``workers.backends``), unpickled once per distinct
+        one."""
         known = self._known_settings.get(settings)
         if known is None:
             known = self._known_settings[settings] = pickle.loads(settings)
         return known
 
-    def evaluate(self, bundle_refs: list, picks: list, settings) -> tuple:
-        """Candidate rows per state (``evaluation.pack_rows``); ``settings`` a Settings or
-        its pickle."""
+    def evaluate(self, bundle_refs: list, picks: list, settings: bytes) -> tuple:
+        """Candidate rows per state (``evaluation.pack_rows``); ``settings`` pickled."""
         settings = self._settings(settings)
         states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -125,13 +122,12 @@ class EvaluationWorker:
         _release_memory()
         return evaluation.pack_rows(out)
 
-    def expand(self, bundle_refs: list, picks: list, poses, a_load=None) -> tuple:
-        """Each child's patch (``evaluation.pack_patches``); ``poses`` [K, 3] and
-        ``a_load`` [K, 4], or, without ``a_load``, both as the bytes of one [K, 7] float64
-        block (``workers.backends``)."""
-        if a_load is None:
-            block = np.frombuffer(poses, np.float64).reshape(-1, 7)
-            poses, a_load = block[:, :3], block[:, 3:]
+    def expand(self, bundle_refs: list, picks: list, block: bytes) -> tuple:
+        """Each child's patch (``evaluation.pack_patches``); ``block``: the bytes of poses
+        [K, 3] and actions [K, 4] side by side, one [K, 7] float64 array
+        (``workers.backends``)."""
+        block = np.frombuffer(block, np.float64).reshape(-1, 7)
+        poses, a_load = block[:, :3], block[:, 3:]
         states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.expand_states(self.model, states, poses, a_load)
