@@ -102,8 +102,8 @@ class RayBackend:
                 for b, g in zip(batches, got, strict=True)]
 
     def _put(self, batches: list[list]) -> list[tuple[list, list]]:
-        """(bundle references, picks) per batch of states, all of a round's new states put
-        as one bundle (``WorkerPool.put``)."""
+        """(bundle references, picks) per batch of states, each batch's new states put as
+        one bundle (``WorkerPool.put_batches``)."""
         return self.pool.put_batches([[(self.state_key(h), h) for h in states]
                                       for states in batches])
 

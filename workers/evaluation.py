@@ -133,10 +133,14 @@ def pack_rows(rows: list[np.ndarray]) -> tuple[np.ndarray, list[int]]:
 
 
 def unpack_rows(packed: tuple[np.ndarray, list[int]]) -> list[np.ndarray]:
-    """Inverse of :func:`pack_rows` (views into the one array)."""
+    """Inverse of :func:`pack_rows`: one [I_k, ROW] array per state, each its own copy.
+
+    Copies, not views: the one array may live in Ray's object store, and a view kept
+    in the state cache would pin the whole answer there (the store spills to disk
+    once the cache's views fill it, and every fetch after that waits for the disk)."""
     flat, counts = packed
     ends = np.cumsum(counts)
-    return [flat[e - n : e] for n, e in zip(counts, ends, strict=True)]
+    return [flat[e - n : e].copy() for n, e in zip(counts, ends, strict=True)]
 
 
 def pack_patches(patches: list[tuple]) -> tuple[list[tuple], np.ndarray]:
@@ -148,11 +152,13 @@ def pack_patches(patches: list[tuple]) -> tuple[list[tuple], np.ndarray]:
 
 
 def unpack_patches(packed: tuple[list[tuple], np.ndarray]) -> list[tuple]:
-    """Inverse of :func:`pack_patches`: the boxes as views into the one array."""
+    """Inverse of :func:`pack_patches`: each box [r1 − r0, c1 − c0] float32 m its own
+    copy, for the reason :func:`unpack_rows` gives (a cached child keeps its box)."""
     meta, flat = packed
     out, at = [], 0
     for r0, r1, c0, c1, digests in meta:
         n = (r1 - r0) * (c1 - c0)
-        out.append((r0, r1, c0, c1, flat[at : at + n].reshape(r1 - r0, c1 - c0), digests))
+        out.append((r0, r1, c0, c1, flat[at : at + n].reshape(r1 - r0, c1 - c0).copy(),
+                    digests))
         at += n
     return out

@@ -316,21 +316,12 @@ class WorkerPool:
         return refs, picks
 
     def put_batches(self, batches: list[list[tuple[str, object]]]) -> list[tuple[list, list]]:
-        """:meth:`put` for several batches at once: their new states in one bundle (one
-        ``ray.put`` for a round, not one per batch); per batch, the references it uses and
-        its picks into them."""
-        refs, picks = self.put([item for batch in batches for item in batch])
-        out, at = [], 0
-        for batch in batches:
-            mine, local, slot = [], [], {}
-            for b, i in picks[at : at + len(batch)]:
-                if b not in slot:
-                    slot[b] = len(mine)
-                    mine.append(refs[b])
-                local.append((slot[b], i))
-            out.append((mine, local))
-            at += len(batch)
-        return out
+        """:meth:`put` batch by batch: per batch, the references it uses and its picks into
+        them. A batch's new states are a bundle of their own, not one bundle for the
+        round: every call unpickles each bundle it references whole, so a round-wide
+        bundle would cost each of a round's calls the whole round's states (the study's
+        rounds of a few thousand states: 85 ms a call)."""
+        return [self.put(batch) for batch in batches]
 
     def end_round(self) -> None:
         """Release the references of states not sent in this round or the last; a pool

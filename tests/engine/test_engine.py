@@ -2,6 +2,7 @@
 
 import json
 import os
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -613,16 +614,43 @@ def test_a_batch_goes_to_the_worker_with_the_least_work_in_flight(ray_two_cpus, 
         pool.shutdown()
 
 
-def test_a_batch_answer_travels_as_one_array_and_comes_back_the_same():
+def test_a_batch_answer_travels_as_one_array_and_comes_back_the_same_in_copies():
     from wlplan.workers import evaluation
 
     rng = np.random.default_rng(2)
     rows = [rng.normal(size=(n, 14)) for n in (3, 0, 5)]
-    back = evaluation.unpack_rows(evaluation.pack_rows(rows))
+    packed = evaluation.pack_rows(rows)
+    back = evaluation.unpack_rows(packed)
     assert [r.shape for r in back] == [(3, 14), (0, 14), (5, 14)]
     assert all(np.array_equal(a, b) for a, b in zip(rows, back, strict=True))
+    # each state's answer is its own array: a cached one must not pin the batch's
+    # array, which may live in Ray's object store
+    assert not any(np.shares_memory(b, packed[0]) for b in back)
     patches = [(1, 3, 4, 7, rng.uniform(0, 2, (2, 3)).astype(np.float32), ("h1", "c1")),
                (0, 0, 0, 0, np.zeros((0, 0), np.float32), ("h2", "c2"))]
-    got = evaluation.unpack_patches(evaluation.pack_patches(patches))
+    packed = evaluation.pack_patches(patches)
+    got = evaluation.unpack_patches(packed)
     for a, b in zip(patches, got, strict=True):
         assert a[:4] == b[:4] and a[5] == b[5] and np.array_equal(a[4], b[4])
+        assert not np.shares_memory(b[4], packed[1])
+
+
+def test_each_batch_of_a_round_has_a_bundle_of_its_own(ray_two_cpus, table):
+    """A call unpickles every bundle it references whole: batches of one round share no
+    bundle unless they send the same state, so no call pays for the others' states."""
+    import ray
+    from wlplan.workers.pool import WorkerPool
+
+    pool = WorkerPool(MODEL, table, workers=2)
+    try:
+        hfs = [reference_pile(s) for s in range(3)]
+        (refs_a, picks_a), (refs_b, picks_b) = pool.put_batches(
+            [[("a", hfs[0]), ("b", hfs[1])], [("c", hfs[2])]])
+        assert len(refs_a) == 1 and len(refs_b) == 1 and refs_a[0] != refs_b[0]
+        assert [len(pickle.loads(ray.get(r))) for r in (refs_a[0], refs_b[0])] == [2, 1]
+        assert picks_a == [(0, 0), (0, 1)] and picks_b == [(0, 0)]
+        # a state sent before travels by its earlier reference, not in a new bundle
+        ((refs_c, picks_c),) = pool.put_batches([[("c", hfs[2])]])
+        assert refs_c == refs_b and picks_c == [(0, 0)]
+    finally:
+        pool.shutdown()
