@@ -29,6 +29,21 @@ def load_model(name: str):
     return NeuralWorldModel.load()
 
 
+def model_handle(name: str):
+    """What a coordinator whose workers run the model needs of ``name``: the shipped neural
+    model as a ``NeuralModelHandle`` (its identity, hashed from the files; the workers
+    load it), so this process never imports torch; the oracle as itself."""
+    import importlib.util
+
+    if name != "neural":
+        return load_model(name)
+    if importlib.util.find_spec("torch") is None:
+        raise InputError("the neural world model is not installed; use model = 'oracle'")
+    from wlplan.models.neural_files import NeuralModelHandle
+
+    return NeuralModelHandle.shipped()
+
+
 def vturn_table_for(site, cache_dir: Path, *, progress: bool = True):
     """The V-turn table for ``site``'s receiver and dig region (a SearchSettings): the
     shipped one, or one built once.

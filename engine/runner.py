@@ -17,7 +17,7 @@ from wlplan.engine.coordinator import Coordinator
 from wlplan.engine.execute import closed_loop
 from wlplan.engine.finish import finish, shipped
 from wlplan.engine.job import Job, job_file_text
-from wlplan.engine.loaders import load_model, vturn_table_for
+from wlplan.engine.loaders import load_model, model_handle, vturn_table_for
 from wlplan.engine.records import SearchRecord, search_record
 from wlplan.engine.results import check_job_outputs, save_search
 from wlplan.engine.reuse import finished, search_key
@@ -57,7 +57,8 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
 
         # before the V-turn table, which a non-default receiver builds into OUT/
         check_reachable(address)
-    model = model if model is not None else load_model(job.model)
+    if model is None:  # Ray workers load the shipped networks themselves
+        model = load_model(job.model) if workers == 0 else model_handle(job.model)
     vturn = vturn_table_for(job.searches[0], out / "vturn_cache", progress=progress)
     keys = {s.label: search_key(s, piles[s.pile], model.identity, vturn.param_hash,
                                 plots=job.plots)

@@ -14,7 +14,6 @@ computed once per distinct (pile, pose) and scattered back.
 from __future__ import annotations
 
 import copy
-import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +21,12 @@ import torch
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.machine import SOIL_DENSITY
 from wlplan.models.mass_balance import balance_removal
+from wlplan.models.neural_files import (  # noqa: F401 - re-exported
+    MASS_BALANCE,
+    REPOSE_MARGIN,
+    WEIGHTS_DIR,
+    model_identity,
+)
 from wlplan.models.optimal_action import (
     ETA,
     autograd_cost_grad,
@@ -30,13 +35,9 @@ from wlplan.models.optimal_action import (
 )
 from wlplan.models.repose import relax
 from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation
-from wlplan.models.training import CONFIG_FILE, PHI_FILE, PSI_FILE, load_networks
+from wlplan.models.training import load_networks
 from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutouts, footprint, replace_heights
 from wlplan.models.world_model import LoadPrediction, check_batch
-
-WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights
-REPOSE_MARGIN = 0.5  # m around the Φ window that the repose correction may change
-MASS_BALANCE = "psi-mass-1"  # how expand ties φ's cut to ψ's M (part of the identity)
 
 
 class NeuralWorldModel:
@@ -65,12 +66,7 @@ class NeuralWorldModel:
         """The model in ``folder`` (default: the shipped ``models/weights``)."""
         folder = Path(WEIGHTS_DIR if folder is None else folder)
         phi, psi, _ = load_networks(folder)
-        digest = hashlib.sha256()
-        for name in (CONFIG_FILE, PHI_FILE, PSI_FILE):
-            digest.update((folder / name).read_bytes())
-        digest.update(repr(("eta", eta, "repose_margin", REPOSE_MARGIN,
-                            "mass_balance", MASS_BALANCE)).encode())
-        return cls(phi, psi, identity="neural-" + digest.hexdigest()[:16], eta=eta)
+        return cls(phi, psi, identity=model_identity(folder, eta=eta), eta=eta)
 
     @property
     def identity(self) -> str:

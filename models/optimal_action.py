@@ -22,10 +22,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from wlplan.models.neural_files import ETA  # noqa: F401 - re-exported
 from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation
 from wlplan.models.simulator import A_LOAD_INITIAL
 
-ETA = 0.1  # step length η of Eq. (11), a-units per unit of wᵀP gradient (docs/world-model.md)
 MAX_ITER = 30  # paper §4.1.1
 PATIENCE = 3  # paper §4.1.1
 TOL = 1e-4  # paper §4.1.1, on the decrease of wᵀP_load per iteration

@@ -26,10 +26,9 @@ from wlplan.models.errors import InputError
 from wlplan.models.machine import SOIL_DENSITY
 from wlplan.models.mass_balance import balance_removal
 from wlplan.models.networks import Phi, PhiConfig, Psi, PsiConfig, config_dict, n_params
+from wlplan.models.neural_files import CONFIG_FILE, PHI_FILE, PSI_FILE
 from wlplan.models.window import PHI_WINDOW
 
-CONFIG_FILE = "world_model.json"
-PHI_FILE, PSI_FILE = "phi.pt", "psi.pt"
 # What the run was asked to write where, and how long it took: kept out of CONFIG_FILE,
 # which the model identity hashes, so equal seeds and data give equal identities.
 LOG_FILE = "train_log.json"

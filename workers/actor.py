@@ -70,10 +70,16 @@ class EvaluationWorker:
     def __init__(self, model, vturn, index: int, pin: bool = True):
         # model and vturn arrive through the object store (Ray resolves the references):
         # every worker gets its own copy, on whatever node it runs, with no shared paths.
+        # The shipped neural model comes as its handle and is loaded here, from this
+        # node's installation (models.neural_files: the coordinator needs no torch).
         self.core = _pin(index) if pin else None
         import sys
 
         import cv2
+        from wlplan.models.neural_files import NeuralModelHandle
+
+        if isinstance(model, NeuralModelHandle):
+            model = model.load()
 
         cv2.setNumThreads(1)
         # One thread per worker: the parallelism is one worker per core. The neural world

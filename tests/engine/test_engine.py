@@ -654,3 +654,26 @@ def test_each_batch_of_a_round_has_a_bundle_of_its_own(ray_two_cpus, table):
         assert refs_c == refs_b and picks_c == [(0, 0)]
     finally:
         pool.shutdown()
+
+
+def test_a_coordinator_with_workers_plans_with_the_shipped_networks_without_torch(tmp_path):
+    """With Ray workers the coordinator only schedules: it names the shipped networks by
+    their identity (models.neural_files) and the workers load them, so it never imports
+    torch; its plan is the one this process makes with the networks loaded here."""
+    job = {"model": "neural", "horizon": 2,
+           "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
+    code = ("import json, sys\n"
+            "from wlplan.engine.job import parse_job\n"
+            "from wlplan.engine.runner import run_job\n"
+            f"run_job(parse_job({job!r}), sys.argv[1], workers=1, progress=False)\n"
+            "print(json.dumps({'torch': 'torch' in sys.modules}))\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "ray")], env=ENV,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout.splitlines()[-1]) == {"torch": False}
+    here = run_job(parse_job(job), tmp_path / "here", workers=0, progress=False)
+    (label,) = here
+    there = json.loads((tmp_path / "ray" / label / "results.json").read_text())
+    mine = json.loads((tmp_path / "here" / label / "results.json").read_text())
+    assert there["world_model"] == mine["world_model"] == here[label].world_model
+    assert there["cycles"] == mine["cycles"] and len(mine["cycles"]) == 2

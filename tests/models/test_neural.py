@@ -31,6 +31,23 @@ def test_shipped_model_is_a_world_model(model):
     assert model.identity.startswith("neural-")
 
 
+def test_the_shipped_model_by_handle_is_the_shipped_model(model, pile):
+    """A coordinator names the shipped model by its identity, hashed from the files
+    without torch (models.neural_files); a worker loads it from its own installation
+    and refuses weights other than the ones named."""
+    import pickle
+
+    from wlplan.models.neural_files import NeuralModelHandle, model_identity
+
+    handle = pickle.loads(pickle.dumps(NeuralModelHandle.shipped()))
+    assert handle.identity == model_identity() == model.identity
+    poses = listup(pile)[:2]
+    a, b = model.plan_loads([pile] * 2, poses), handle.load().plan_loads([pile] * 2, poses)
+    assert np.array_equal(a.a_load, b.a_load) and np.array_equal(a.mass, b.mass)
+    with pytest.raises(RuntimeError, match="neural-0000000000000000.*same wlplan"):
+        NeuralModelHandle("neural-0000000000000000").load()
+
+
 def test_model_travels_by_pickle_and_plans_alike(model, pile):
     """Ray sends the model to its workers pickled: the networks go, the inference copies
     are rebuilt on arrival, and the copy plans and expands bit for bit as the original."""
