@@ -2,8 +2,9 @@
 
 One CPU each (``num_cpus=1``), pinned to a core where the OS allows, with
 PyTorch and OpenCV held to one thread, so K actors use K cores without
-oversubscription. Pile states arrive pickled with each batch, those the
-worker received lately as their content hashes (``workers.state_store``).
+oversubscription. Pile states arrive as object-store references (put once by
+the coordinator, in bundles: ``WorkerPool.put``) and are fetched here, never
+pickled per call.
 """
 
 from __future__ import annotations
@@ -16,7 +17,6 @@ import numpy as np
 import ray
 from wlplan.models.digest import state_digests
 from wlplan.workers import evaluation
-from wlplan.workers.state_store import StateStore, unpack_states
 
 # Fault tolerance: a dead actor is restarted (without limit) and its in-flight
 # calls are retried, so a killed worker costs time, never results.
@@ -97,15 +97,12 @@ class EvaluationWorker:
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
         self.cpu_s = 0.0  # this process's CPU time while evaluating (busy_s less the waits)
         self._known_settings: dict[bytes, object] = {}
-        self._store = StateStore()  # the states received lately (workers.state_store)
 
-    def _states(self, data: bytes, order: list) -> list:
-        """The batch's pile states, unpickled against this worker's store of the states it
-        received before (``workers.state_store``; pickled by ``WorkerPool.submit_states``)."""
+    def _states(self, bundle_refs: list, picks: list) -> list:
+        """The batch's pile states from their object-store bundles (WorkerPool.put)."""
         t0 = time.perf_counter()
-        if isinstance(data, list):  # a reference into the object store
-            data = ray.get(data[0])
-        states = unpack_states(data, order, self._store)
+        bundles = [pickle.loads(b) for b in ray.get(bundle_refs)]  # pickled by WorkerPool.put
+        states = [bundles[b][i] for b, i in picks]
         self.fetch_s += time.perf_counter() - t0
         return states
 
@@ -117,10 +114,10 @@ class EvaluationWorker:
             known = self._known_settings[settings] = pickle.loads(settings)
         return known
 
-    def evaluate(self, data: bytes, order: list, settings: bytes) -> tuple:
+    def evaluate(self, bundle_refs: list, picks: list, settings: bytes) -> tuple:
         """Candidate rows per state (``evaluation.pack_rows``); ``settings`` pickled."""
         settings = self._settings(settings)
-        states = self._states(data, order)
+        states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.evaluate_states(self.model, self.vturn, states, settings)
         self.busy_s += time.perf_counter() - t0
@@ -131,13 +128,13 @@ class EvaluationWorker:
         _release_memory()
         return evaluation.pack_rows(out)
 
-    def expand(self, data: bytes, order: list, block: bytes) -> tuple:
+    def expand(self, bundle_refs: list, picks: list, block: bytes) -> tuple:
         """Each child's patch (``evaluation.pack_patches``); ``block``: the bytes of poses
         [K, 3] and actions [K, 4] side by side, one [K, 7] float64 array
         (``workers.backends``)."""
         block = np.frombuffer(block, np.float64).reshape(-1, 7)
         poses, a_load = block[:, :3], block[:, 3:]
-        states = self._states(data, order)
+        states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.expand_states(self.model, states, poses, a_load)
         self.busy_s += time.perf_counter() - t0

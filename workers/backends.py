@@ -72,21 +72,23 @@ class RayBackend:
         return len(self.pool)
 
     def evaluate(self, batches):
+        states = self._put([b[0] for b in batches])
         self.pool.settle()
         return "evaluate", batches, [
-            self.pool.submit_states("evaluate", self._named(states), _settings_bytes(s),
-                                    cost=len(states))
-            for states, s in batches]
+            self.pool.submit("evaluate", refs, picks, _settings_bytes(s), cost=len(picks),
+                             settle=False)
+            for (refs, picks), (_, s) in zip(states, batches, strict=True)]
 
     def expand(self, batches):
+        states = self._put([b[0] for b in batches])
         self.pool.settle()
         # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
         # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
         return "expand", batches, [
-            self.pool.submit_states("expand", self._named(states),
-                                    np.column_stack([p, a]).astype(np.float64).tobytes(),
-                                    cost=len(states))
-            for states, p, a in batches]
+            self.pool.submit("expand", refs, picks,
+                             np.column_stack([p, a]).astype(np.float64).tobytes(),
+                             cost=len(picks), settle=False)
+            for (refs, picks), (_, p, a) in zip(states, batches, strict=True)]
 
     def gather(self, pending):
         kind, batches, futs = pending
@@ -99,12 +101,11 @@ class RayBackend:
                  for h, patch in zip(b[0], evaluation.unpack_patches(g), strict=True)]
                 for b, g in zip(batches, got, strict=True)]
 
-    def _named(self, states: list) -> list:
-        """``states``, each with its content hash computed (and remembered on it), so that
-        it can travel as that hash to a worker that holds it (``workers.state_store``)."""
-        for h in states:
-            self.state_key(h)
-        return states
+    def _put(self, batches: list[list]) -> list[tuple[list, list]]:
+        """(bundle references, picks) per batch of states, each batch's new states put as
+        one bundle (``WorkerPool.put_batches``)."""
+        return self.pool.put_batches([[(self.state_key(h), h) for h in states]
+                                      for states in batches])
 
     def end_round(self) -> None:
         self.pool.end_round()

@@ -4,20 +4,17 @@ from __future__ import annotations
 
 import logging
 import os
+import pickle
 import sys
 import time
 
 from wlplan.models.errors import InputError
-from wlplan.workers.state_store import MissingStates, StateStore, pack_states
 
 log = logging.getLogger(__name__)
 
 # How often a pool that follows a cluster asks it for its CPUs: one GCS call, against
 # rounds of ~50 ms, and a node's actors need seconds to start anyway.
 _LOOK_EVERY_S = 2.0
-# A batch's pickled states up to this size go inline with its call; larger ones through
-# the object store (WorkerPool.submit_states).
-_INLINE_BYTES = 16 << 10
 
 
 def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
@@ -258,8 +255,12 @@ class WorkerPool:
         self._starting: list[tuple] = []  # (actor, its info() call): started, no work yet
         self._failed = 0  # CPUs whose actor failed to start: not tried again
         self._looked = time.monotonic()
-        self._held: dict[int, StateStore] = {}  # actor index -> copy of its state store
-        self._batches: dict = {}  # call in flight -> (actor index, method, states, args, cost)
+        # state hash -> (bundle ObjectRef, index), for the states of this round and the
+        # last one: an Expand round sends the states the round before evaluated, and
+        # nothing older is sent again (the coordinator's cache answers it). Holding more
+        # only pins object-store memory (an LRU of 4,096 states pinned ~1 GB).
+        self._refs: dict[str, tuple] = {}
+        self._last_refs: dict[str, tuple] = {}
         self._next = 0
         self._owed: dict = {}  # call in flight -> (actor index, cost)
         self._load: dict[int, float] = {}  # actor index -> cost of its calls in flight
@@ -277,37 +278,55 @@ class WorkerPool:
     def __len__(self) -> int:
         return len(self.actors)
 
-    def submit_states(self, method: str, states: list, *args, cost: float):
-        """:meth:`submit` of a batch of pile states: ``method(data, order, *args)`` on the
-        actor with the least work in flight, ``states`` pickled for it
-        (``workers.state_store``: a state it holds goes as its content hash). The
-        caller has just called :meth:`settle`; :meth:`gather` sends the batch again in
-        full where the actor lacks a state it was sent as a hash of."""
+    def put(self, items: list[tuple[str, object]]) -> tuple[list, list[tuple[int, int]]]:
+        """Object-store addresses of the states ``[(content hash, hf), ...]``.
+
+        The states not sent in this round or the last go into the store together, as
+        one bundle: a ``ray.put`` costs ~0.7 ms whatever its size, ~30 of them per
+        round were a tenth of a job's wall-clock, and a bundle of a batch's new
+        states is one. Returns the distinct bundle references and, per state,
+        (index into those references, index inside that bundle).
+        """
         import ray
 
-        i = self._pick()
-        data, order = pack_states(states, self._held_by(i))
-        if len(data) > _INLINE_BYTES:
-            # through the object store, by a reference the actor fetches (in a list, so
-            # Ray does not resolve it): as an argument Ray would send it inline up to
-            # 100 KB, or put it itself, and either cost the actor's process more CPU
-            # beside its evaluation than fetching it does
-            data = [ray.put(data)]
-        fut = getattr(self.actors[i], method).remote(data, order, *args)
-        self._owed[fut] = (i, cost)
-        self._load[i] = self._load.get(i, 0.0) + cost
-        self._batches[fut] = (i, method, states, args, cost)
-        return fut
+        found, new = {}, []
+        for key, hf in items:
+            if key in found:
+                continue
+            at = self._refs.get(key) or self._last_refs.get(key)
+            if at is None:
+                new.append((key, hf))
+            else:
+                found[key] = at
+        if new:
+            # pickled here, by the C pickler: Ray's cloudpickle calls back into Python for
+            # every object of a bundle (a state, its parent, ...), twice the time
+            ref = ray.put(pickle.dumps(tuple(hf for _, hf in new), protocol=5))
+            for i, (key, _) in enumerate(new):
+                found[key] = (ref, i)
+        refs, slot = [], {}
+        picks = []
+        for key, _ in items:
+            ref, i = found[key]
+            self._refs[key] = (ref, i)
+            b = slot.setdefault(ref, len(refs))
+            if b == len(refs):
+                refs.append(ref)
+            picks.append((b, i))
+        return refs, picks
 
-    def _held_by(self, i: int) -> StateStore:
-        """This process's copy of actor ``i``'s state store."""
-        held = self._held.get(i)
-        if held is None:
-            held = self._held[i] = StateStore()
-        return held
+    def put_batches(self, batches: list[list[tuple[str, object]]]) -> list[tuple[list, list]]:
+        """:meth:`put` batch by batch: per batch, the references it uses and its picks into
+        them. A batch's new states are a bundle of their own, not one bundle for the
+        round: every call unpickles each bundle it references whole, so a round-wide
+        bundle would cost each of a round's calls the whole round's states (the study's
+        rounds of a few thousand states: 85 ms a call)."""
+        return [self.put(batch) for batch in batches]
 
     def end_round(self) -> None:
-        """Between rounds: a pool that follows its cluster grows here (:meth:`_grow`)."""
+        """Release the references of states not sent in this round or the last; a pool
+        that follows its cluster also grows here (:meth:`_grow`)."""
+        self._last_refs, self._refs = self._refs, {}
         if self._follow:
             self._grow()
 
@@ -367,19 +386,14 @@ class WorkerPool:
         has just called :meth:`settle` for a run of submits."""
         if settle:
             self.settle()
-        i = self._pick()
-        fut = getattr(self.actors[i], method).remote(*args)
-        self._owed[fut] = (i, cost)
-        self._load[i] = self._load.get(i, 0.0) + cost
-        return fut
-
-    def _pick(self) -> int:
-        """The actor with the least work in flight, ties to the next in turn."""
         n = len(self.actors)
         i = min(range(n), key=lambda j: (self._load.get((self._next + j) % n, 0.0), j))
         i = (self._next + i) % n
         self._next = i + 1
-        return i
+        fut = getattr(self.actors[i], method).remote(*args)
+        self._owed[fut] = (i, cost)
+        self._load[i] = self._load.get(i, 0.0) + cost
+        return fut
 
     def _settle(self, fut) -> None:
         owed = self._owed.pop(fut, None)
@@ -387,34 +401,12 @@ class WorkerPool:
             self._load[owed[0]] -= owed[1]
 
     def gather(self, futures: list) -> list:
-        """The answers of ``futures``, in order. A batch of states whose actor lacked one
-        it was sent as a hash of (``MissingStates``: the actor restarted) is sent again
-        in full, after that actor's copy of the store is cleared."""
         import ray
 
-        try:
-            out = ray.get(futures)
-        except MissingStates:
-            out = [self._get_or_resend(fut) for fut in futures]
+        out = ray.get(futures)
         for fut in futures:
             self._settle(fut)
-            self._batches.pop(fut, None)
         return out
-
-    def _get_or_resend(self, fut):
-        import ray
-
-        try:
-            return ray.get(fut)
-        except MissingStates:
-            i, method, states, args, cost = self._batches[fut]
-            log.info("worker %d lacks states sent by hash; its batch goes again in full", i)
-            self._held_by(i).clear()
-            again = self.submit_states(method, states, *args, cost=cost)
-            out = ray.get(again)
-            self._settle(again)
-            self._batches.pop(again, None)
-            return out
 
     def call_each(self, fn, calls: list[tuple]):
         """``fn(model, vturn, *args)`` for each ``args`` of ``calls``, dealt round robin

@@ -2,6 +2,7 @@
 
 import json
 import os
+import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -634,71 +635,23 @@ def test_a_batch_answer_travels_as_one_array_and_comes_back_the_same_in_copies()
         assert not np.shares_memory(b[4], packed[1])
 
 
-def _chain(n: int):
-    """A pile state and n descendants, each the last one with a box changed, their
-    digests attached as a worker attaches them."""
-    from wlplan.models.digest import remember_digests, state_digests
-
-    hf = reference_pile(0)
-    remember_digests(hf, state_digests(hf))
-    out = [hf]
-    for k in range(n):
-        box = np.asarray(out[-1].z[40:60, 100:130]) + np.float32(0.01 * (k + 1))
-        child = out[-1].patched(40, 100, box)
-        remember_digests(child, state_digests(child))
-        out.append(child)
-    return out
-
-
-def test_states_a_worker_holds_travel_as_their_hashes_and_both_lists_stay_equal():
-    """workers.state_store: a batch's states are pickled against the coordinator's copy
-    of the worker's store; what the worker holds goes as its hash, and after every batch
-    the worker's store and the copy name the same states in the same order."""
-    from wlplan.workers.state_store import MissingStates, StateStore, pack_states, unpack_states
-
-    chain = _chain(12)
-    mine, theirs = StateStore(capacity=8), StateStore(capacity=8)
-    first, order = pack_states(chain[5:8], mine)
-    got = unpack_states(first, order, theirs)
-    assert [h.__dict__["_content_hash"] for h in got] == [
-        h.__dict__["_content_hash"] for h in chain[5:8]]
-    assert all(np.array_equal(a.z, b.z) for a, b in zip(got, chain[5:8], strict=True))
-    assert list(mine._lru) == list(theirs._lru) and len(mine) == 8  # capacity kept
-    # their children: the ancestors and the pile's map are not sent again
-    again, order = pack_states(chain[8:10], mine)
-    assert len(again) < len(first) / 5
-    got = unpack_states(again, order, theirs)
-    assert all(np.array_equal(a.z, b.z) for a, b in zip(got, chain[8:10], strict=True))
-    assert got[0].__dict__["_base"] is theirs.get(chain[7].__dict__["_content_hash"])
-    assert list(mine._lru) == list(theirs._lru)
-    # a worker that restarted holds nothing: the batch is refused, the store untouched
-    data, order = pack_states(chain[10:11], mine)
-    with pytest.raises(MissingStates):
-        unpack_states(data, order, StateStore(capacity=8))
-
-
-def test_a_worker_lacking_a_state_gets_its_batch_again_in_full(ray_two_cpus, table):
-    """Where the coordinator's copy names a state its worker does not hold (a restarted
-    worker starts empty), the worker refuses the batch and it goes again in full: the
-    answer is the one computed in this process."""
-    from wlplan.models.candidates import Settings
-    from wlplan.workers import evaluation
+def test_each_batch_of_a_round_has_a_bundle_of_its_own(ray_two_cpus, table):
+    """A call unpickles every bundle it references whole: batches of one round share no
+    bundle unless they send the same state, so no call pays for the others' states."""
+    import ray
     from wlplan.workers.pool import WorkerPool
 
-    pool = WorkerPool(MODEL, table, workers=1)
-    backend = backends.RayBackend(pool, state_hash)
+    pool = WorkerPool(MODEL, table, workers=2)
     try:
-        chain = _chain(2)
-        settings = Settings()
-        want = evaluation.evaluate_states(MODEL, table, chain[1:], settings)
-        # the copy believes the worker holds the first child; the worker never saw it
-        pool._held_by(0).apply([state_hash(chain[1])])
-        backend.end_round()
-        (rows,) = backend.gather(backend.evaluate([(chain[1:], settings)]))
-        assert len(rows) == 2
-        assert all(np.array_equal(a, b) for a, b in zip(rows, want, strict=True))
-        # the copy was cleared and refilled from the batch sent in full
-        assert state_hash(chain[1]) in pool._held_by(0) and not pool._batches
+        hfs = [reference_pile(s) for s in range(3)]
+        (refs_a, picks_a), (refs_b, picks_b) = pool.put_batches(
+            [[("a", hfs[0]), ("b", hfs[1])], [("c", hfs[2])]])
+        assert len(refs_a) == 1 and len(refs_b) == 1 and refs_a[0] != refs_b[0]
+        assert [len(pickle.loads(ray.get(r))) for r in (refs_a[0], refs_b[0])] == [2, 1]
+        assert picks_a == [(0, 0), (0, 1)] and picks_b == [(0, 0)]
+        # a state sent before travels by its earlier reference, not in a new bundle
+        ((refs_c, picks_c),) = pool.put_batches([[("c", hfs[2])]])
+        assert refs_c == refs_b and picks_c == [(0, 0)]
     finally:
         pool.shutdown()
 
