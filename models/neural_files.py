@@ -4,14 +4,16 @@ Torch-free on purpose. A coordinator whose Ray workers run the networks needs on
 model's identity (its cache keys, its results' ``world_model``), so it hashes the files
 and sends the workers a :class:`NeuralModelHandle`; each worker loads the weights its
 own installation ships and checks that they are the ones the coordinator named. The
-coordinator then never imports torch (~1.5 s and ~300 MB of a run's start-up).
+coordinator then never imports torch (1.2 s of ``wlplan demo``'s start, bench_demo.py).
 """
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
+
+from wlplan.models.digest import digest
+from wlplan.models.errors import InputError
 
 WEIGHTS_DIR = Path(__file__).parent / "weights"  # the shipped weights
 CONFIG_FILE = "world_model.json"
@@ -26,12 +28,13 @@ def model_identity(folder: Path | None = None, *, eta: float = ETA) -> str:
     networks' files, and of η, the repose margin and the mass-balance version (what
     ``NeuralWorldModel.load`` names the model it loads)."""
     folder = Path(WEIGHTS_DIR if folder is None else folder)
-    digest = hashlib.sha256()
-    for name in (CONFIG_FILE, PHI_FILE, PSI_FILE):
-        digest.update((folder / name).read_bytes())
-    digest.update(repr(("eta", eta, "repose_margin", REPOSE_MARGIN,
-                        "mass_balance", MASS_BALANCE)).encode())
-    return "neural-" + digest.hexdigest()[:16]
+    try:
+        files = [(folder / name).read_bytes() for name in (CONFIG_FILE, PHI_FILE, PSI_FILE)]
+    except OSError as exc:
+        raise InputError(f"cannot read the world model's weights in {folder}: "
+                         f"{exc.strerror or exc} ({exc.filename})") from None
+    return "neural-" + digest(*files, repr(("eta", eta, "repose_margin", REPOSE_MARGIN,
+                                            "mass_balance", MASS_BALANCE)))[:16]
 
 
 @dataclass(frozen=True)

@@ -267,7 +267,12 @@ class WorkerPool:
         # Wait for every actor's constructor (importing torch, unpacking the model: ~2 s)
         # here, so the job's wall-clock measures planning, not start-up, and a worker that
         # cannot start fails the job before anything is written.
-        ray.get([a.info.remote() for a in self.actors])
+        try:
+            ray.get([a.info.remote() for a in self.actors])
+        except ray.exceptions.RayActorError as exc:
+            self.shutdown()
+            why = [line for line in str(exc).splitlines() if line.strip()][-1]
+            raise InputError(f"a worker failed to start: {why}") from None
         self.startup["workers_ready_s"] = time.perf_counter() - t0 - self.startup["ray_start_s"]
 
     def _start(self, index: int):

@@ -677,3 +677,17 @@ def test_a_coordinator_with_workers_plans_with_the_shipped_networks_without_torc
     mine = json.loads((tmp_path / "here" / label / "results.json").read_text())
     assert there["world_model"] == mine["world_model"] == here[label].world_model
     assert there["cycles"] == mine["cycles"] and len(mine["cycles"]) == 2
+
+
+def test_a_worker_holding_other_weights_than_the_jobs_fails_in_one_line(ray_two_cpus, table):
+    """A node whose installation ships other weights than the job names refuses them at
+    start-up, and the pool ends with that reason as one line."""
+    from wlplan.models.errors import InputError
+    from wlplan.models.neural_files import NeuralModelHandle
+    from wlplan.workers.pool import WorkerPool
+
+    with pytest.raises(InputError) as err:
+        WorkerPool(NeuralModelHandle("neural-0000000000000000"), table, workers=1)
+    msg = str(err.value)
+    assert msg.startswith("a worker failed to start: RuntimeError: this node's shipped")
+    assert "neural-0000000000000000" in msg and "\n" not in msg

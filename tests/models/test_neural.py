@@ -1,4 +1,5 @@
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,6 +47,8 @@ def test_the_shipped_model_by_handle_is_the_shipped_model(model, pile):
     assert np.array_equal(a.a_load, b.a_load) and np.array_equal(a.mass, b.mass)
     with pytest.raises(RuntimeError, match="neural-0000000000000000.*same wlplan"):
         NeuralModelHandle("neural-0000000000000000").load()
+    with pytest.raises(InputError, match="cannot read the world model's weights"):
+        model_identity(Path("/nonexistent-weights"))
 
 
 def test_model_travels_by_pickle_and_plans_alike(model, pile):
