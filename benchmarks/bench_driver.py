@@ -2,11 +2,13 @@
 
     python benchmarks/bench_driver.py [--piles 0-3] [--depths 2 4] [--horizon 15]
                                       [--workers 2] [--baseline REV] [--repeat K]
+    python benchmarks/bench_driver.py --job examples/study.toml --piles 3 ...
     python benchmarks/bench_driver.py --quick        # a smoke test (1 pile, d = 1, N = 2,
                                                      # in this process: no Ray)
 
 One job (tree search on ``--piles`` × ``--depths``, N = ``--horizon``, the shipped
-world model) runs with ``--workers`` Ray workers in a fresh process, into a fresh
+world model; or the job file ``--job``, every sweep on ``--piles`` where given, without
+plots or saved piles) runs with ``--workers`` Ray workers in a fresh process, into a fresh
 results folder. Per run it prints the job graph's wall-clock; the CPU seconds spent
 during the job graph by the driver process (all its threads: the coordinator, the
 cache's writer, Ray's client), by the workers and by Ray's own processes, read from
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 from contextlib import nullcontext
+from pathlib import Path
 
 from _baseline import add_arguments, baseline_path, baseline_weights, run_protocol
 from _machine import machine_line
@@ -121,6 +124,23 @@ def _parse_piles(text: str) -> list[int]:
     return [int(v) for v in text.split(",")]
 
 
+def _job_file(path: Path, piles: list[int] | None) -> dict:
+    """The job file at ``path`` as a dict, every sweep on ``piles`` where given, without
+    plots or saved piles (what the driver does while the job graph runs is measured)."""
+    import tomllib
+
+    try:
+        job = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise SystemExit(f"bench_driver: cannot read the job file {path}: {exc}") from None
+    job.update(save_piles=False, plots=False)
+    for sweep in job.get("sweep", []):
+        sweep.pop("save_piles", None)
+        if piles:
+            sweep["piles"] = piles
+    return job
+
+
 def run_once(spec: dict, *, pythonpath: str | None = None) -> dict:
     """The protocol in a fresh process; ``pythonpath`` puts another ``wlplan`` first."""
     return run_protocol(_RUN, spec, pythonpath=pythonpath)
@@ -150,8 +170,10 @@ def _line(who: str, r: dict) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--piles", type=_parse_piles, default=[0, 1, 2, 3],
-                    help="reference pile seeds: 0-3 or 0,3,5")
+    ap.add_argument("--piles", type=_parse_piles, default=None,
+                    help="reference pile seeds: 0-3 or 0,3,5 (default 0-3, or the job file's)")
+    ap.add_argument("--job", type=Path, default=None, metavar="TOML",
+                    help="a job file to run instead of the tree-search sweep")
     ap.add_argument("--depths", type=int, nargs="+", default=[2, 4])
     ap.add_argument("--horizon", type=int, default=15)
     ap.add_argument("--workers", type=int, default=2,
@@ -161,12 +183,20 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.quick:
         args.piles, args.depths, args.horizon, args.workers = [0], [1], 2, 0
-    spec = {"workers": args.workers, "job": {
-        "model": "neural", "horizon": args.horizon, "save_piles": False, "plots": False,
-        "sweep": [{"piles": args.piles, "strategies": ["tree"], "depths": args.depths}]}}
+    if args.job is not None:
+        job, what = _job_file(args.job, args.piles), f"{args.job}"
+        if args.piles:
+            what += f", every sweep on piles {args.piles}"
+    else:
+        args.piles = args.piles or [0, 1, 2, 3]
+        job = {"model": "neural", "horizon": args.horizon, "save_piles": False,
+               "plots": False, "sweep": [{"piles": args.piles, "strategies": ["tree"],
+                                          "depths": args.depths}]}
+        what = f"piles {args.piles} x tree d in {args.depths}, N={args.horizon}"
+    spec = {"workers": args.workers, "job": job}
     print(machine_line(f"{args.workers} Ray worker(s)"))
-    print(f"piles {args.piles} x tree d in {args.depths}, N={args.horizon}, "
-          f"{args.workers} worker(s), into a fresh folder, then replayed through its cache")
+    print(f"{what}, {args.workers} worker(s), into a fresh folder, then replayed through "
+          "its cache")
     mine, base = [], []
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
         if base_path:  # the baseline's model through this code

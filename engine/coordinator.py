@@ -44,8 +44,7 @@ class _Round:
     keys: dict  # label -> the keys of its request, in order
     evals: dict  # key -> Candidates known at dispatch (cache or this round)
     children: dict  # key -> Heightfield known at dispatch
-    eval_sent: tuple | None  # (owners, pending) or None
-    exp_sent: tuple | None
+    sent: tuple | None  # (evaluation owners, expansion owners, pending) or None
     eval_waits: set  # keys another group's round in flight is computing
     exp_waits: set
 
@@ -171,16 +170,19 @@ class Coordinator:
             else:
                 raise TypeError(f"unknown request {type(req).__name__} from {label}")
             keys[label] = ks
-        sent = _Round(group, keys, evals, children, self._send_evals(eval_todo),
-                      self._send_children(exp_todo), eval_waits, exp_waits)
+        sent = _Round(group, keys, evals, children, self._send(eval_todo, exp_todo),
+                      eval_waits, exp_waits)
         self._in_flight.update(eval_todo)
         self._in_flight.update(exp_todo)
         return sent
 
     def _collect(self, r: _Round) -> dict[str, list]:
         """Wait for a round's batches, cache them and answer each search of its group."""
-        self._receive_evals(r.eval_sent, r.evals, r.group)
-        self._receive_children(r.exp_sent, r.children, r.group)
+        if r.sent is not None:
+            eval_owners, exp_owners, pending = r.sent
+            rows, kids = self.backend.gather(pending)
+            self._receive_evals(eval_owners, rows, r.evals, r.group)
+            self._receive_children(exp_owners, kids, r.children, r.group)
         for waits, out in ((r.eval_waits, r.evals), (r.exp_waits, r.children)):
             for k in waits:
                 out[k] = self._shared[k]
@@ -216,9 +218,15 @@ class Coordinator:
         n_batches = workers * math.ceil(math.ceil(n_items / per) / workers)
         return max(1, math.ceil(n_items / n_batches))
 
-    def _send_evals(self, todo: dict) -> tuple | None:
-        if not todo:
+    def _send(self, eval_todo: dict, exp_todo: dict) -> tuple | None:
+        """Cut what is left to compute into batches and submit them as one round."""
+        if not eval_todo and not exp_todo:
             return None
+        eval_owners, evals = self._eval_batches(eval_todo)
+        exp_owners, expands = self._expand_batches(exp_todo)
+        return eval_owners, exp_owners, self.backend.submit(evals, expands)
+
+    def _eval_batches(self, todo: dict) -> tuple[list, list]:
         by_settings = defaultdict(list)
         for k, (h, s, label) in todo.items():
             by_settings[s].append((k, h, label))
@@ -229,13 +237,10 @@ class Coordinator:
                 chunk = items[i : i + step]
                 batches.append(([h for _, h, _ in chunk], s))
                 owners.append(chunk)
-        return owners, self.backend.evaluate(batches)
+        return owners, batches
 
-    def _receive_evals(self, sent: tuple | None, out: dict, group) -> None:
-        if sent is None:
-            return
-        owners, pending = sent
-        for chunk, rows in zip(owners, self.backend.gather(pending), strict=True):
+    def _receive_evals(self, owners: list, answers: list, out: dict, group) -> None:
+        for chunk, rows in zip(owners, answers, strict=True):
             for (k, _, label), r in zip(chunk, rows, strict=True):
                 c = Candidates.from_rows(r)
                 out[k] = c
@@ -243,10 +248,10 @@ class Coordinator:
                 self._landed(k, c)
                 group[label].counters.computed += len(c)
 
-    def _send_children(self, todo: dict) -> tuple | None:
-        if not todo:
-            return None
+    def _expand_batches(self, todo: dict) -> tuple[list, list]:
         items = list(todo.items())
+        if not items:
+            return [], []
         # A Φ expansion weighs as 4 candidate rows: a worker's Φ activations and the states
         # it holds for a call grow with the batch (256 per call take 1.25 GB per worker;
         # 64 per call cost no throughput).
@@ -257,13 +262,10 @@ class Coordinator:
             batches.append(([v[0] for _, v in chunk], np.array([v[1] for _, v in chunk]),
                             np.array([v[2] for _, v in chunk])))
             owners.append(chunk)
-        return owners, self.backend.expand(batches)
+        return owners, batches
 
-    def _receive_children(self, sent: tuple | None, out: dict, group) -> None:
-        if sent is None:
-            return
-        owners, pending = sent
-        for chunk, kids in zip(owners, self.backend.gather(pending), strict=True):
+    def _receive_children(self, owners: list, answers: list, out: dict, group) -> None:
+        for chunk, kids in zip(owners, answers, strict=True):
             for (k, (_, _, _, label)), kid in zip(chunk, kids, strict=True):
                 child = kid.state
                 out[k] = child

@@ -65,7 +65,7 @@ _LIBC = None
 
 @ray.remote(**_ACTOR_OPTIONS)
 class EvaluationWorker:
-    """Holds a world model and a V-turn table; answers evaluate/expand batches."""
+    """Holds a world model and a V-turn table; answers a round's batches (``work``)."""
 
     def __init__(self, model, vturn, index: int, pin: bool = True):
         # model and vturn arrive through the object store (Ray resolves the references):
@@ -91,7 +91,7 @@ class EvaluationWorker:
             sys.modules["torch"].set_num_threads(1)
             keep_heap_pages()
         self.model, self.vturn = model, vturn
-        self.calls = 0
+        self.calls = 0  # work calls answered
         self.rows = 0
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
@@ -114,38 +114,46 @@ class EvaluationWorker:
             known = self._known_settings[settings] = pickle.loads(settings)
         return known
 
-    def evaluate(self, bundle_refs: list, picks: list, settings: bytes) -> tuple:
-        """Candidate rows per state (``evaluation.pack_rows``); ``settings`` pickled."""
-        settings = self._settings(settings)
+    def work(self, bundle_refs: list, picks: list, n_eval: int, settings: bytes | None,
+             block: bytes | None) -> tuple:
+        """One round's evaluation batch and expansion batch for this worker, in one call.
+
+        The states are ``picks`` into the bundles (``WorkerPool.put``): the first
+        ``n_eval`` are evaluated with ``settings`` (pickled), answered with candidate rows
+        per state (``evaluation.pack_rows``); the rest are expanded with ``block``, the
+        bytes of poses [K, 3] and actions [K, 4] side by side, one [K, 7] float64 array
+        (``workers.backends``), answered with each child's patch
+        (``evaluation.pack_patches``). Returns (rows, patches), ``None`` for a part not
+        asked for.
+        """
         states = self._states(bundle_refs, picks)
+        rows = self._evaluate(states[:n_eval], settings) if settings is not None else None
+        patches = self._expand(states[n_eval:], block) if block is not None else None
+        del states
+        self.calls += 1
+        _release_memory()
+        return rows, patches
+
+    def _evaluate(self, states: list, settings: bytes) -> tuple:
+        settings = self._settings(settings)
         t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.evaluate_states(self.model, self.vturn, states, settings)
         self.busy_s += time.perf_counter() - t0
         self.cpu_s += time.process_time() - c0
-        self.calls += 1
         self.rows += sum(len(r) for r in out)
-        del states
-        _release_memory()
         return evaluation.pack_rows(out)
 
-    def expand(self, bundle_refs: list, picks: list, block: bytes) -> tuple:
-        """Each child's patch (``evaluation.pack_patches``); ``block``: the bytes of poses
-        [K, 3] and actions [K, 4] side by side, one [K, 7] float64 array
-        (``workers.backends``)."""
+    def _expand(self, states: list, block: bytes) -> tuple:
         block = np.frombuffer(block, np.float64).reshape(-1, 7)
         poses, a_load = block[:, :3], block[:, 3:]
-        states = self._states(bundle_refs, picks)
         t0, c0 = time.perf_counter(), time.process_time()
         out = evaluation.expand_states(self.model, states, poses, a_load)
         self.busy_s += time.perf_counter() - t0
         self.cpu_s += time.process_time() - c0
-        self.calls += 1
         # Each child as the box the loading changed, with its content hash and checksum
         # made here, in parallel with the other workers, not in the coordinator.
         patches = [(*evaluation.diff_patch(p.z, h.z), state_digests(h))
                    for p, h in zip(states, out, strict=True)]
-        del states, out
-        _release_memory()
         return evaluation.pack_patches(patches)
 
     def call(self, fn, *args):

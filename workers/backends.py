@@ -1,10 +1,11 @@
 """Where the coordinator's batches are computed: in this process, or on Ray workers.
 
-A backend takes the batches of one round (``evaluate``: states and their settings;
-``expand``: states, poses and actions), computes or submits them, and ``gather`` hands
-back their answers, candidate rows per state or the children
-(``workers.evaluation.Child``: the state and the box its loading changed). Both run
-``workers.evaluation``, so a local answer and a distributed one are the same code's.
+A backend takes one round's batches, the evaluations (states and their settings) and
+the expansions (states, poses and actions), with ``submit``; ``gather`` hands back their
+answers: candidate rows per state for each evaluation batch, and the children
+(``workers.evaluation.Child``: the state and the box its loading changed) for each
+expansion batch. Both run ``workers.evaluation``, so a local answer and a distributed
+one are the same code's.
 """
 
 from __future__ import annotations
@@ -38,6 +39,12 @@ class LocalBackend:
     def __len__(self) -> int:
         return 1
 
+    def submit(self, evals: list[tuple[list, Settings]],
+               expands: list[tuple[list, np.ndarray, np.ndarray]]) -> tuple[list, list]:
+        """Computes both at once; :meth:`gather` hands the answers back."""
+        return (self.evaluate(evals) if evals else [],
+                self.expand(expands) if expands else [])
+
     def evaluate(self, batches: list[tuple[list, Settings]]) -> list[list[np.ndarray]]:
         return [evaluation.evaluate_states(self.model, self.vturn, states, s)
                 for states, s in batches]
@@ -57,10 +64,13 @@ class LocalBackend:
 class RayBackend:
     """Batches sent to a :class:`workers.pool.WorkerPool`; states travel by reference.
 
-    ``evaluate`` / ``expand`` only submit (they return the calls in flight);
-    ``gather`` waits for them, so the coordinator can prepare one group of searches
-    while the workers compute another's. ``state_key`` names a pile state by its
-    content (``engine.cache.state_hash``): a state is put into the object store once.
+    ``submit`` only submits (it returns the calls in flight); ``gather`` waits for
+    them, so the coordinator can prepare one group of searches while the workers
+    compute another's. A round's k-th evaluation batch and its k-th expansion batch go
+    to a worker in one call (``EvaluationWorker.work``), so a round that holds both kinds
+    costs one Ray call per batch pair, not two: a call costs the driver and the worker
+    milliseconds each on a loaded two-core machine. ``state_key`` names a pile state by its content
+    (``engine.cache.state_hash``): a state is put into the object store once.
     """
 
     pipelined = True
@@ -71,41 +81,36 @@ class RayBackend:
     def __len__(self) -> int:
         return len(self.pool)
 
-    def evaluate(self, batches):
-        states = self._put([b[0] for b in batches])
+    def submit(self, evals: list[tuple[list, Settings]],
+               expands: list[tuple[list, np.ndarray, np.ndarray]]):
+        """Sends the batches, paired into calls; returns what :meth:`gather` takes."""
+        n = max(len(evals), len(expands))
+        pairs = [(evals[i] if i < len(evals) else None, expands[i] if i < len(expands) else None)
+                 for i in range(n)]
+        states = self.pool.put_batches([
+            [(self.state_key(h), h) for h in (e[0] if e else []) + list(x[0] if x else [])]
+            for e, x in pairs])
         self.pool.settle()
-        return "evaluate", batches, [
-            self.pool.submit("evaluate", refs, picks, _settings_bytes(s), cost=len(picks),
-                             settle=False)
-            for (refs, picks), (_, s) in zip(states, batches, strict=True)]
+        futs = []
+        for (refs, picks), (e, x) in zip(states, pairs, strict=True):
+            # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
+            # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
+            block = np.column_stack([x[1], x[2]]).astype(np.float64).tobytes() if x else None
+            futs.append(self.pool.submit(
+                "work", refs, picks, len(e[0]) if e else 0,
+                _settings_bytes(e[1]) if e else None, block, cost=len(picks), settle=False))
+        return evals, expands, futs
 
-    def expand(self, batches):
-        states = self._put([b[0] for b in batches])
-        self.pool.settle()
-        # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
-        # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
-        return "expand", batches, [
-            self.pool.submit("expand", refs, picks,
-                             np.column_stack([p, a]).astype(np.float64).tobytes(),
-                             cost=len(picks), settle=False)
-            for (refs, picks), (_, p, a) in zip(states, batches, strict=True)]
-
-    def gather(self, pending):
-        kind, batches, futs = pending
+    def gather(self, pending) -> tuple[list, list]:
+        evals, expands, futs = pending
         got = self.pool.gather(futs)
-        if kind == "evaluate":
-            return [evaluation.unpack_rows(g) for g in got]
+        rows = [evaluation.unpack_rows(g[0]) for g in got[: len(evals)]]
         # Workers send back only the changed box of each child and its digests
         # (workers.evaluation.diff_patch, digests).
-        return [[evaluation.rebuild_child(h, patch)
-                 for h, patch in zip(b[0], evaluation.unpack_patches(g), strict=True)]
-                for b, g in zip(batches, got, strict=True)]
-
-    def _put(self, batches: list[list]) -> list[tuple[list, list]]:
-        """(bundle references, picks) per batch of states, each batch's new states put as
-        one bundle (``WorkerPool.put_batches``)."""
-        return self.pool.put_batches([[(self.state_key(h), h) for h in states]
-                                      for states in batches])
+        kids = [[evaluation.rebuild_child(h, patch)
+                 for h, patch in zip(b[0], evaluation.unpack_patches(g[1]), strict=True)]
+                for b, g in zip(expands, got[: len(expands)], strict=True)]
+        return rows, kids
 
     def end_round(self) -> None:
         self.pool.end_round()

@@ -44,6 +44,21 @@ def test_driver_benchmark_splits_the_cpu_and_replays():
     assert "check: the replays computed no prediction: True" in r.stdout
 
 
+def test_driver_benchmark_runs_a_job_file_on_the_piles_given(tmp_path):
+    """``--job``: the job file's sweeps, each on ``--piles``; a file it cannot read is a
+    one-line error."""
+    job = tmp_path / "job.toml"
+    job.write_text('model = "neural"\nhorizon = 2\n[[sweep]]\npiles = [5]\n'
+                   'strategies = ["greedy"]\nclosed_loop = [false, true]\nsave_piles = true\n')
+    r = bench("bench_driver.py", "--job", str(job), "--piles", "0", "--workers", "0")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"{job}, every sweep on piles [0], 0 worker(s)" in r.stdout
+    assert "check: the replays computed no prediction: True" in r.stdout
+    r = bench("bench_driver.py", "--job", str(tmp_path / "missing.toml"))
+    assert r.returncode != 0 and "cannot read the job file" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
 @pytest.mark.slow
 def test_demo_benchmark_prints_the_split():
     """bench_demo runs `wlplan demo` as users do and splits its end to end with the run's

@@ -258,15 +258,15 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
     pid_before = pool.info()[0]["pid"]
     backend = backends.RayBackend(pool, state_hash)
     rounds = {"n": 0}
-    original = backend.evaluate
+    original = backend.submit
 
-    def kill_then_evaluate(batches):
+    def kill_then_submit(evals, expands):
         rounds["n"] += 1
         if rounds["n"] == 2:
             ray.kill(pool.actors[0], no_restart=False)  # dies mid-job; Ray restarts it
-        return original(batches)
+        return original(evals, expands)
 
-    backend.evaluate = kill_then_evaluate
+    backend.submit = kill_then_submit
     c = coord_mod.Coordinator(backend, model_id=MODEL.identity, vturn_id=table.param_hash,
                               cache=StateCache(None))
     specs = parse_job(JOB).searches
@@ -654,6 +654,42 @@ def test_each_batch_of_a_round_has_a_bundle_of_its_own(ray_two_cpus, table):
         assert refs_c == refs_b and picks_c == [(0, 0)]
     finally:
         pool.shutdown()
+
+
+def test_a_round_sends_one_call_per_pair_of_batches_and_answers_as_in_process(
+        ray_two_cpus, table):
+    """A round's k-th evaluation batch and k-th expansion batch travel in one Ray call
+    (RayBackend.submit): two of each on two workers are two calls, not four, and every
+    answer is the in-process one, rows and children bit for bit."""
+    from wlplan.models.candidates import Candidates, Settings
+    from wlplan.workers.pool import WorkerPool
+
+    settings = Settings()
+    hfs = [reference_pile(s) for s in range(3)]
+    local = backends.LocalBackend(MODEL, table)
+    cands = [Candidates.from_rows(r) for r in local.evaluate([(hfs, settings)])[0]]
+    evals = [(hfs[:2], settings), (hfs[2:], settings)]
+    expands = [([hfs[0], hfs[1]], np.stack([c.poses[0] for c in cands[:2]]),
+                np.stack([c.a_load[0] for c in cands[:2]])),
+               ([hfs[2]], cands[2].poses[:1], cands[2].a_load[:1])]
+    want_rows, want_kids = local.gather(local.submit(evals, expands))
+    pool = WorkerPool(MODEL, table, workers=2)
+    try:
+        ray_backend = backends.RayBackend(pool, state_hash)
+        rows, kids = ray_backend.gather(ray_backend.submit(evals, expands))
+        assert sum(w["calls"] for w in pool.info()) == 2
+        # a round of one kind only: one call per batch, the other part absent
+        only_rows, no_kids = ray_backend.gather(ray_backend.submit(evals[:1], []))
+        assert sum(w["calls"] for w in pool.info()) == 3 and no_kids == []
+    finally:
+        pool.shutdown()
+    for got, want in ((rows, want_rows), (only_rows, want_rows[:1])):
+        assert [[r.tolist() for r in b] for b in got] == [[r.tolist() for r in b] for b in want]
+    assert [[(k.r0, k.c0, k.box.tolist()) for k in b] for b in kids] == \
+        [[(k.r0, k.c0, k.box.tolist()) for k in b] for b in want_kids]
+    assert all(np.array_equal(k.state.z, w.state.z) and state_hash(k.state) == state_hash(w.state)
+               for b, wb in zip(kids, want_kids, strict=True)
+               for k, w in zip(b, wb, strict=True))
 
 
 def test_a_coordinator_with_workers_plans_with_the_shipped_networks_without_torch(tmp_path):
