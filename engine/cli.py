@@ -12,6 +12,7 @@ import importlib
 import os
 import re
 import sys
+import threading
 from pathlib import Path
 
 from wlplan.models.errors import InputError
@@ -80,15 +81,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     previous = _terminate_on_sigterm()
+    _TERMINATED.clear()
     try:
         return int(args.func(args) or 0)
     except InputError as exc:
         print(f"wlplan {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except _Terminated:
-        print(f"wlplan {args.command}: terminated", file=sys.stderr)
-        return 143
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
+        # Ray's waits turn any exception a signal handler raises into a plain
+        # KeyboardInterrupt: the handler's flag says which signal it was.
+        if isinstance(exc, _Terminated) or _TERMINATED.is_set():
+            print(f"wlplan {args.command}: terminated", file=sys.stderr)
+            return 143
         print(f"wlplan {args.command}: interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:
@@ -119,6 +123,9 @@ def _stop_ray() -> None:
         ray.shutdown()
 
 
+_TERMINATED = threading.Event()  # set by the SIGTERM handler
+
+
 class _Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread like Ctrl-C, so ``finally`` blocks run (the
     worker pool's shutdown, the cache's last flush) and the exit is one line, 143."""
@@ -127,12 +134,12 @@ class _Terminated(KeyboardInterrupt):
 def _terminate_on_sigterm():
     """Install the SIGTERM handler; returns the one it replaced (None: none installed)."""
     import signal
-    import threading
 
     if threading.current_thread() is not threading.main_thread():
         return None  # main() called from a thread: leave the process's handler alone
 
     def handler(signum, frame):
+        _TERMINATED.set()
         raise _Terminated()
 
     return signal.signal(signal.SIGTERM, handler)

@@ -180,9 +180,11 @@ class Coordinator:
         """Wait for a round's batches, cache them and answer each search of its group."""
         if r.sent is not None:
             eval_owners, exp_owners, pending = r.sent
-            rows, kids = self.backend.gather(pending)
-            self._receive_evals(eval_owners, rows, r.evals, r.group)
-            self._receive_children(exp_owners, kids, r.children, r.group)
+            for k, rows, kids in self.backend.gather(pending):
+                if rows is not None:
+                    self._receive_evals(eval_owners[k], rows, r.evals, r.group)
+                if kids is not None:
+                    self._receive_children(exp_owners[k], kids, r.children, r.group)
         for waits, out in ((r.eval_waits, r.evals), (r.exp_waits, r.children)):
             for k in waits:
                 out[k] = self._shared[k]
@@ -239,14 +241,14 @@ class Coordinator:
                 owners.append(chunk)
         return owners, batches
 
-    def _receive_evals(self, owners: list, answers: list, out: dict, group) -> None:
-        for chunk, rows in zip(owners, answers, strict=True):
-            for (k, _, label), r in zip(chunk, rows, strict=True):
-                c = Candidates.from_rows(r)
-                out[k] = c
-                self.cache.put_eval(k, c)
-                self._landed(k, c)
-                group[label].counters.computed += len(c)
+    def _receive_evals(self, chunk: list, rows: list, out: dict, group) -> None:
+        """One evaluation batch's answer: candidate rows per state of ``chunk``."""
+        for (k, _, label), r in zip(chunk, rows, strict=True):
+            c = Candidates.from_rows(r)
+            out[k] = c
+            self.cache.put_eval(k, c)
+            self._landed(k, c)
+            group[label].counters.computed += len(c)
 
     def _expand_batches(self, todo: dict) -> tuple[list, list]:
         items = list(todo.items())
@@ -264,11 +266,12 @@ class Coordinator:
             owners.append(chunk)
         return owners, batches
 
-    def _receive_children(self, owners: list, answers: list, out: dict, group) -> None:
-        for chunk, kids in zip(owners, answers, strict=True):
-            for (k, (_, _, _, label)), kid in zip(chunk, kids, strict=True):
-                child = kid.state
-                out[k] = child
-                self.cache.put_child(k, child, (kid.r0, kid.c0, kid.box))
-                self._landed(k, child)
-                group[label].counters.expansions_computed += 1
+    def _receive_children(self, chunk: list, kids: list, out: dict, group) -> None:
+        """One expansion batch's answer: the child of each (state, pose, action) of
+        ``chunk``."""
+        for (k, (_, _, _, label)), kid in zip(chunk, kids, strict=True):
+            child = kid.state
+            out[k] = child
+            self.cache.put_child(k, child, (kid.r0, kid.c0, kid.box))
+            self._landed(k, child)
+            group[label].counters.expansions_computed += 1

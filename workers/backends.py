@@ -55,7 +55,10 @@ class LocalBackend:
                 for states, p, a in batches]
 
     def gather(self, pending):
-        return pending
+        """``(k, rows, children)`` per batch index k, as :meth:`RayBackend.gather`."""
+        rows, kids = pending
+        for k in range(max(len(rows), len(kids))):
+            yield (k, rows[k] if k < len(rows) else None, kids[k] if k < len(kids) else None)
 
     def end_round(self) -> None:
         pass
@@ -101,16 +104,19 @@ class RayBackend:
                 _settings_bytes(e[1]) if e else None, block, cost=len(picks), settle=False))
         return evals, expands, futs
 
-    def gather(self, pending) -> tuple[list, list]:
+    def gather(self, pending):
+        """``(k, rows, children)`` per call, as each lands: the k-th evaluation batch's
+        candidate rows per state and the k-th expansion batch's children, ``None`` where
+        the call held no such batch. The coordinator stores a call's answers while the
+        workers finish the round's others."""
         evals, expands, futs = pending
-        got = self.pool.gather(futs)
-        rows = [evaluation.unpack_rows(g[0]) for g in got[: len(evals)]]
-        # Workers send back only the changed box of each child and its digests
-        # (workers.evaluation.diff_patch, digests).
-        kids = [[evaluation.rebuild_child(h, patch)
-                 for h, patch in zip(b[0], evaluation.unpack_patches(g[1]), strict=True)]
-                for b, g in zip(expands, got[: len(expands)], strict=True)]
-        return rows, kids
+        for k, (rows, patches) in self.pool.as_completed(futs):
+            # Workers send back only the changed box of each child and its digests
+            # (workers.evaluation.diff_patch, digests).
+            yield (k, None if rows is None else evaluation.unpack_rows(rows),
+                   None if patches is None else
+                   [evaluation.rebuild_child(h, patch) for h, patch in
+                    zip(expands[k][0], evaluation.unpack_patches(patches), strict=True)])
 
     def end_round(self) -> None:
         self.pool.end_round()

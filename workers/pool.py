@@ -413,6 +413,18 @@ class WorkerPool:
             self._settle(fut)
         return out
 
+    def as_completed(self, futures: list):
+        """``(index into futures, result)`` for each call, in the order they finish."""
+        import ray
+
+        index = {fut: i for i, fut in enumerate(futures)}
+        waiting = list(futures)
+        while waiting:
+            done, waiting = ray.wait(waiting, num_returns=1, fetch_local=True)
+            for fut in done:
+                self._settle(fut)
+                yield index[fut], ray.get(fut)
+
     def call_each(self, fn, calls: list[tuple]):
         """``fn(model, vturn, *args)`` for each ``args`` of ``calls``, dealt round robin
         over the actors (``EvaluationWorker.call``): yields the results in order, with at

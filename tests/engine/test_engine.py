@@ -672,14 +672,24 @@ def test_a_round_sends_one_call_per_pair_of_batches_and_answers_as_in_process(
     expands = [([hfs[0], hfs[1]], np.stack([c.poses[0] for c in cands[:2]]),
                 np.stack([c.a_load[0] for c in cands[:2]])),
                ([hfs[2]], cands[2].poses[:1], cands[2].a_load[:1])]
-    want_rows, want_kids = local.gather(local.submit(evals, expands))
+
+    def answers(backend, evals, expands):  # gather yields (k, rows, children) as calls land
+        rows, kids = {}, {}
+        for k, r, c in backend.gather(backend.submit(evals, expands)):
+            assert (r is not None) == (k < len(evals)) and (c is not None) == (k < len(expands))
+            rows.update({k: r} if r is not None else {})
+            kids.update({k: c} if c is not None else {})
+        assert sorted(rows) == list(range(len(evals))) and sorted(kids) == list(range(len(expands)))
+        return [rows[k] for k in sorted(rows)], [kids[k] for k in sorted(kids)]
+
+    want_rows, want_kids = answers(local, evals, expands)
     pool = WorkerPool(MODEL, table, workers=2)
     try:
         ray_backend = backends.RayBackend(pool, state_hash)
-        rows, kids = ray_backend.gather(ray_backend.submit(evals, expands))
+        rows, kids = answers(ray_backend, evals, expands)
         assert sum(w["calls"] for w in pool.info()) == 2
         # a round of one kind only: one call per batch, the other part absent
-        only_rows, no_kids = ray_backend.gather(ray_backend.submit(evals[:1], []))
+        only_rows, no_kids = answers(ray_backend, evals[:1], [])
         assert sum(w["calls"] for w in pool.info()) == 3 and no_kids == []
     finally:
         pool.shutdown()
