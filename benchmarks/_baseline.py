@@ -45,6 +45,12 @@ def baseline_path(rev: str) -> Iterator[str]:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
                        check=True, capture_output=True)
         try:
+            # Byte-compiled up front, as this code's installation is: otherwise the
+            # baseline's first run compiles its modules inside what it times (the modules
+            # a job imports lazily, in its job graph).
+            subprocess.run([sys.executable, "-m", "compileall", "-q",
+                            *(str(tree / name) for name in ("engine", "workers", "models"))],
+                           check=False, capture_output=True)
             shim = Path(tmp) / "shim" / "wlplan"
             shim.mkdir(parents=True)
             (shim / "__init__.py").write_text("")
