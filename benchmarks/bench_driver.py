@@ -134,10 +134,18 @@ def _job_file(path: Path, piles: list[int] | None) -> dict:
     except (OSError, tomllib.TOMLDecodeError) as exc:
         raise SystemExit(f"bench_driver: cannot read the job file {path}: {exc}") from None
     job.update(save_piles=False, plots=False)
-    for sweep in job.get("sweep", []):
-        sweep.pop("save_piles", None)
-        if piles:
-            sweep["piles"] = piles
+    for sweep in job.get("sweep", []) if isinstance(job.get("sweep"), list) else []:
+        if isinstance(sweep, dict):
+            sweep.pop("save_piles", None)
+            if piles:
+                sweep["piles"] = piles
+    from wlplan.engine.job import parse_job
+    from wlplan.models.errors import InputError
+
+    try:  # here, before any run: a bad job is one line, not a worker's traceback
+        parse_job(job)
+    except InputError as exc:
+        raise SystemExit(f"bench_driver: {path}: {exc}") from None
     return job
 
 

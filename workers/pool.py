@@ -405,14 +405,6 @@ class WorkerPool:
         if owed is not None:
             self._load[owed[0]] -= owed[1]
 
-    def gather(self, futures: list) -> list:
-        import ray
-
-        out = ray.get(futures)
-        for fut in futures:
-            self._settle(fut)
-        return out
-
     def as_completed(self, futures: list):
         """``(index into futures, result)`` for each call, in the order they finish."""
         import ray

@@ -57,6 +57,9 @@ def test_driver_benchmark_runs_a_job_file_on_the_piles_given(tmp_path):
     r = bench("bench_driver.py", "--job", str(tmp_path / "missing.toml"))
     assert r.returncode != 0 and "cannot read the job file" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+    job.write_text('horizon = 2\n[[sweep]]\nstrategies = ["sideways"]\n')
+    r = bench("bench_driver.py", "--job", str(job), "--piles", "0", "--workers", "0")
+    assert r.returncode != 0 and "sideways" in r.stderr and "Traceback" not in r.stderr
 
 
 @pytest.mark.slow

@@ -595,6 +595,11 @@ def _sleep_then_pid(model, vturn, seconds):
     return os.getpid()
 
 
+def _in_order(landed) -> list:
+    """The results ``WorkerPool.as_completed`` yields, back in the order of the calls."""
+    return [result for _, result in sorted(landed, key=lambda x: x[0])]
+
+
 def test_a_batch_goes_to_the_worker_with_the_least_work_in_flight(ray_two_cpus, table):
     from wlplan.workers.pool import WorkerPool
 
@@ -602,12 +607,12 @@ def test_a_batch_goes_to_the_worker_with_the_least_work_in_flight(ray_two_cpus, 
     try:
         big = pool.submit("call", _sleep_then_pid, 1.5, cost=10)
         small = [pool.submit("call", _sleep_then_pid, 0.0, cost=1) for _ in range(3)]
-        pid_big, *pids = pool.gather([big, *small])
+        pid_big, *pids = _in_order(pool.as_completed([big, *small]))
         # the three small ones all queue behind nothing, on the other worker
         assert len(set(pids)) == 1 and pids[0] != pid_big
         # with nothing in flight, the next in turn takes the next call
-        a, b = pool.gather([pool.submit("call", _sleep_then_pid, 0.3, cost=1)
-                            for _ in range(2)])
+        a, b = _in_order(pool.as_completed([pool.submit("call", _sleep_then_pid, 0.3, cost=1)
+                                            for _ in range(2)]))
         assert a != b
         assert pool._load == {0: 0.0, 1: 0.0} and not pool._owed
     finally:
