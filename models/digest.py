@@ -1,11 +1,19 @@
-"""Content digests: one SHA-256 recipe for every key that names what an answer depends on.
+"""Content digests: one SHA-256 recipe for every key that names what an answer depends on,
+and one XXH3-128 recipe for the bulk data a state or an entry is.
 
 A digest feeds its parts to SHA-256 in order: text as UTF-8, arrays as their C-order
 bytes. A *spec* (a JSON-ready dict: a search's settings, a V-turn table's parameters)
 is first written as canonical JSON (sorted keys, strict numbers), so equal specs give
-equal digests whatever order their keys were built in. A pile state's content hash
-and the checksum it is stored with live here too, below the workers: a worker that
-makes a child state hashes it where it is made, and the coordinator does not.
+equal digests whatever order their keys were built in.
+
+A pile state's content hash and the checksum an entry is stored with are XXH3-128
+(32 hex digits) of the bytes, then a repr of what the bytes mean: a state is a whole
+map (230 kB for 180 × 320 cells), hashed for every child a search makes, and XXH3
+reads it in 7 µs where SHA-256 takes 170 µs. Both name data this system made itself,
+and guard a store against a damaged file, not against an adversary; a 128-bit hash
+makes a chance collision between two of a job's states negligible. These live here,
+below the workers: a worker that makes a child state hashes it where it is made, and
+the coordinator does not.
 """
 
 from __future__ import annotations
@@ -14,6 +22,7 @@ import hashlib
 import json
 
 import numpy as np
+import xxhash
 
 
 def digest(*parts) -> str:
@@ -44,16 +53,16 @@ def state_hash(hf) -> str:
 
 
 def state_digests(hf, base=None) -> tuple[str, str]:
-    """(state hash, entry checksum) of ``hf`` from ``base``, a SHA-256 already fed its
+    """(state hash, entry checksum) of ``hf`` from ``base``, an XXH3-128 already fed its
     heights' bytes (by default: fed them here).
 
-    Both start with the heights' bytes, so one pass over them serves both (~0.3 ms
-    for a 180 × 320 pile). The checksum equals ``checksum(hf.z)``. A read-only state
-    remembers both (:func:`remember_digests`).
+    Both start with the heights' bytes, so one pass over them serves both. The
+    checksum equals ``checksum(hf.z)``. A read-only state remembers both
+    (:func:`remember_digests`).
     """
     z = hf.z
     if base is None:
-        base = hashlib.sha256(np.ascontiguousarray(z))
+        base = xxhash.xxh3_128(np.ascontiguousarray(z))
     key = base.copy()
     key.update(repr((z.shape, hf.origin, hf.cell)).encode())
     out = key.hexdigest(), finish_checksum(base, z)
@@ -78,11 +87,12 @@ def state_checksum(hf) -> str:
 
 
 def checksum(data: np.ndarray) -> str:
-    """The checksum an entry is stored with: SHA-256 of its bytes, dtype and shape."""
-    return digest(data, repr((data.dtype.str, data.shape)))
+    """The checksum an entry is stored with: XXH3-128 of its bytes, dtype and shape."""
+    base = xxhash.xxh3_128(np.ascontiguousarray(data))
+    return finish_checksum(base, data)
 
 
 def finish_checksum(base, data: np.ndarray) -> str:
-    """:func:`checksum` from ``base``, a SHA-256 already fed ``data``'s bytes (consumed)."""
+    """:func:`checksum` from ``base``, an XXH3-128 already fed ``data``'s bytes (consumed)."""
     base.update(repr((data.dtype.str, data.shape)).encode())
     return base.hexdigest()

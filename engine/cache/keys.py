@@ -1,5 +1,5 @@
-"""Cache keys: SHA-256 digests (``models.digest``, where the pile state's content hash
-and the entries' checksums are made) of what an answer depends on.
+"""Cache keys: SHA-256 digests of what an answer depends on (``models.digest``, where the
+pile state's content hash and the entries' checksums, both XXH3-128, are made too).
 
 An evaluation's key covers the pile state, the world model's identity, the V-turn
 table's hash and the evaluation settings; an expansion's, the state, the pose, the
@@ -22,7 +22,7 @@ from wlplan.models.digest import (  # noqa: F401 - the state recipe, exported fr
     state_hash,
 )
 
-CACHE_FORMAT = "wlplan-cache-2"  # part of every key, and the store's format attribute
+CACHE_FORMAT = "wlplan-cache-3"  # part of every key, and the store's format attribute
 
 
 def eval_key(state: str, model_id: str, vturn_id: str, settings: Settings) -> str:

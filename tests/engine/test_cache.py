@@ -54,7 +54,7 @@ def test_disk_entries_survive_a_new_process_and_prune_caps_the_store(tmp_path):
 
 
 def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
-    """A state's key and its stored checksum come from one SHA-256 pass
+    """A state's key and its stored checksum come from one XXH3-128 pass
     (engine.cache.keys.state_digests): both must equal what separate passes give, so
     every store stays readable and a state read from disk keeps its key."""
     from wlplan.engine.cache.keys import checksum
@@ -69,10 +69,10 @@ def test_one_pass_hashes_equal_the_two_separate_ones(tmp_path):
     assert f'"h": "{checksum(hf.z)}"' in line
     again = StateCache(tmp_path / "c.zarr").get_child("a" * 64, hf)
     assert "_content_hash" in again.__dict__  # finished from the checksum's pass
-    import hashlib
+    import xxhash
 
-    key = hashlib.sha256(hf.z.tobytes() + repr((hf.z.shape, hf.origin, hf.cell)).encode())
-    check = hashlib.sha256(hf.z.tobytes() + repr((hf.z.dtype.str, hf.z.shape)).encode())
+    key = xxhash.xxh3_128(hf.z.tobytes() + repr((hf.z.shape, hf.origin, hf.cell)).encode())
+    check = xxhash.xxh3_128(hf.z.tobytes() + repr((hf.z.dtype.str, hf.z.shape)).encode())
     assert again.__dict__["_content_hash"] == state_hash(fresh) == key.hexdigest()
     assert checksum(hf.z) == check.hexdigest()
 
