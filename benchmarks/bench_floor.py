@@ -91,18 +91,20 @@ json.dump(out, sys.stdout)
 '''
 
 # (module, attribute, label): the functions timed, by the name their callers look
-# them up under; a part nested in another is indented
+# them up under (two names for one label: the paths a part takes); a part nested in
+# another is indented
 PARTS = [
     ("wlplan.models.networks", "Phi.delta", "phi (network)"),
     ("wlplan.models.neural", "NeuralWorldModel._encode", "psi encoder"),
-    ("wlplan.models.neural", "optimal_action", "psi descent (<= 30 steps)"),
+    ("wlplan.models.neural", "optimal_action", "psi descent (<= 30 steps)"),  # torch loop
+    ("wlplan.models.optimal_action", "_descent_kernel", "psi descent (<= 30 steps)"),  # compiled
     ("wlplan.models.neural", "_write_back", "write-back + repose correction"),
     ("wlplan.models.neural", "relax", "  of which repose"),
     ("wlplan.workers.evaluation", "listup", "listup"),
     ("wlplan.models.neural", "cutouts", "cutouts"),
     ("wlplan.models.vturn_table", "VTurnTable.lookup", "V-turn look-up"),
     ("wlplan.models.neural", "balance_removal", "mass balance"),
-    ("wlplan.engine.evaluators", "state_hash", "state hashes (SHA-256)"),
+    ("wlplan.engine.evaluators", "state_hash", "state hashes (XXH3-128)"),
 ]
 NETWORKS = ("phi (network)", "psi encoder", "psi descent (<= 30 steps)")
 

@@ -31,6 +31,7 @@ from wlplan.models.optimal_action import (
     ETA,
     autograd_cost_grad,
     optimal_action,
+    psi_compiled_descent,
     psi_split_cost_grad,
 )
 from wlplan.models.repose import relax
@@ -76,10 +77,9 @@ class NeuralWorldModel:
                    norm: Normalisation = NORMALISATION) -> LoadPrediction:
         piles, poses, _ = check_batch(piles, poses)
         keys, inverse = _distinct(piles, poses)
-        prepare, cost_grad = self._descent
+        prepare, solve = self._descent
         u = prepare(self._encode(_windows(piles, poses, keys, PSI_WINDOW)))
-        res = optimal_action(self.psi.head, u, weights=weights, norm=norm, eta=self.eta,
-                             cost_grad=cost_grad)
+        res = solve(u, weights=weights, norm=norm, eta=self.eta)
         mtw = res.mtw[inverse]
         return LoadPrediction(res.a_load[inverse], mtw[:, 0], mtw[:, 1], mtw[:, 2])
 
@@ -130,13 +130,32 @@ def keep_heap_pages(*, mmap_mb: int = 32, trim_mb: int = 128) -> bool:
         return False
 
 
+COMPILED_WIDTH = 64  # widest ψ head the compiled descent runs (below: the torch loop's)
+
+
 def _descent(psi) -> tuple:
-    """(prepare, cost_grad) for :func:`optimal_action`: the split, written-out step for a
-    head of Linear and SiLU layers (:func:`psi_split_cost_grad`), else autograd."""
+    """``(prepare, solve)``: ``solve(prepare(code), weights=, norm=, eta=) → OptimalAction``.
+
+    For a head of Linear and SiLU layers, the descent on the split first layer
+    (:func:`psi_split_cost_grad`): compiled (:func:`psi_compiled_descent`) for a head
+    at most :data:`COMPILED_WIDTH` wide, else the torch loop, whose matrix products win
+    on wider layers (per step at 340 rows, the compiled loop takes about 0.33× the
+    torch loop's time at width 32, 0.7× at 64 and 1.2× at 128); the torch loop also
+    where Numba is missing. Any other head: :func:`optimal_action` by autograd."""
     try:
-        return psi_split_cost_grad(psi)
+        prepare, cost_grad = psi_split_cost_grad(psi)
     except TypeError:
-        return (lambda code: code), autograd_cost_grad(psi.head)
+        prepare, cost_grad = (lambda code: code), autograd_cost_grad(psi.head)
+    else:
+        compiled = psi_compiled_descent(psi)
+        if compiled is not None and psi.mlp[0].out_features <= COMPILED_WIDTH:
+            return prepare, compiled
+
+    def solve(u, *, weights, norm, eta):
+        return optimal_action(psi.head, u, weights=weights, norm=norm, eta=eta,
+                              cost_grad=cost_grad)
+
+    return prepare, solve
 
 
 def _channels_last(module: torch.nn.Module) -> torch.nn.Module:

@@ -169,3 +169,59 @@ def test_model_with_a_head_the_split_cannot_take_falls_back_to_autograd():
         code = psi.encode(torch.from_numpy(np.stack([cutout(hf, p) for p in poses])))
     want = optimal_action(psi.head, code)
     assert np.array_equal(got.a_load, want.a_load)
+
+
+def test_compiled_sigmoid_is_torchs_to_float32_rounding():
+    """The compiled descent's sigmoid (a polynomial exp) against torch's, out to where
+    both saturate."""
+    from wlplan.models.optimal_action import _sigmoid
+
+    z = np.linspace(-100.0, 100.0, 40_001, dtype=np.float32).reshape(1, -1)
+    out = np.empty_like(z)
+    _sigmoid(z, out, np.empty(z.shape[1], np.float32), np.empty(z.shape[1], np.int32))
+    want = torch.sigmoid(torch.from_numpy(z)).numpy()
+    assert np.abs(out - want).max() <= 2.5e-7
+    assert out[0, 0] < 1e-30 and out[0, -1] == 1.0
+
+
+@pytest.mark.parametrize("layers", [1, 2])
+@pytest.mark.parametrize("weights", [(2.0, 1.0, 1.0), (2.0, 1.0, 4.0)])
+def test_compiled_descent_is_the_torch_descent_to_rounding(layers, weights):
+    """psi_compiled_descent (the whole descent as one compiled loop) against the torch
+    loop on the same split first layer, on and off the mass clamp: the costs reached
+    agree and almost every action to 1e-5, as between the torch loop's batch sizes.
+    Unlike the torch loop, a row's result is the same alone as in any batch."""
+    from wlplan.models.networks import PsiConfig
+    from wlplan.models.neural import NeuralWorldModel
+    from wlplan.models.optimal_action import psi_compiled_descent, psi_split_cost_grad
+
+    if layers == 2:
+        psi = NeuralWorldModel.load().psi
+    else:
+        torch.manual_seed(5)
+        psi = Psi(PsiConfig(layers=1)).eval()
+    prepare, split = psi_split_cost_grad(psi)
+    solve = psi_compiled_descent(psi)
+    rng = np.random.default_rng(7)
+    h = rng.uniform(0.0, 3.0, (300, 36, 36)) * rng.uniform(0.0, 1.5, (300, 1, 1))
+    h = h.astype(np.float32)
+    with torch.no_grad():
+        u = prepare(psi.encode(torch.from_numpy(h)))
+    for nm in (NORM, dataclasses.replace(NORM, M_min=3000.0)):
+        want = optimal_action(psi.head, u, weights=weights, norm=nm, cost_grad=split)
+        got = solve(u, weights=weights, norm=nm)
+        assert got.a_load.shape == (300, 4) and got.mtw.shape == (300, 3)
+        np.testing.assert_allclose(got.cost, want.cost, rtol=1e-4)
+        same = (np.abs(got.a_load - want.a_load) <= 1e-5).all(1)
+        assert same.mean() >= 0.98
+        # (M, T, W) to float32 rounding of the sums they are made of (ψ's output scale)
+        scale = np.abs(want.mtw).max(0)
+        err = np.abs(got.mtw[same] - want.mtw[same]) - 1e-4 * np.abs(want.mtw[same])
+        assert (err <= 1e-5 * scale).all(), (err / scale).max(0)
+        assert (got.iterations == want.iterations).mean() >= 0.97
+        assert got.iterations.max() <= MAX_ITER
+    alone = [solve(u[i:i + 1], weights=weights) for i in (0, 17, 299)]
+    batch = solve(u, weights=weights)
+    for i, one in zip((0, 17, 299), alone, strict=True):
+        assert np.array_equal(one.a_load[0], batch.a_load[i])
+        assert np.array_equal(one.cost[0], batch.cost[i])
