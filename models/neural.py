@@ -139,9 +139,9 @@ def _descent(psi) -> tuple:
     For a head of Linear and SiLU layers, the descent on the split first layer
     (:func:`psi_split_cost_grad`): compiled (:func:`psi_compiled_descent`) for a head
     at most :data:`COMPILED_WIDTH` wide, else the torch loop, whose matrix products win
-    on wider layers (per step at 340 rows, the compiled loop takes about 0.33× the
-    torch loop's time at width 32, 0.7× at 64 and 1.2× at 128); the torch loop also
-    where Numba is missing. Any other head: :func:`optimal_action` by autograd."""
+    on wider layers (the compiled loop's row-by-row products are slower than MKL's at
+    width 128); the torch loop also where Numba is missing. Any other head:
+    :func:`optimal_action` by autograd."""
     try:
         prepare, cost_grad = psi_split_cost_grad(psi)
     except TypeError:

@@ -15,7 +15,7 @@ gives the same numbers bit for bit at about half the cost per step.
 
 The world model runs the whole descent of ψ's MLP as one compiled loop
 (:func:`psi_compiled_descent`): the same steps, stopping rule and best-point rule
-with no per-step framework calls, about a third of the torch loop's time.
+with no per-step framework calls.
 """
 
 from __future__ import annotations
@@ -342,14 +342,11 @@ def _descent_kernel(u, w_a2_t, w_h_t, b_h, v_t, b_last, g_tw, k0, k1, k2, m_min,
                 for j in range(h):
                     bj = b_h[layer - 1, j]
                     for r in range(b):
-                        y[j, r] = bj
+                        pre[layer, j, r] = bj
                     for i in range(h):
                         wij = w_h_t[layer - 1, i, j]
                         for r in range(b):
-                            y[j, r] += x[i, r] * wij
-                for j in range(h):
-                    for r in range(b):
-                        pre[layer, j, r] = y[j, r]
+                            pre[layer, j, r] += x[i, r] * wij
             _sigmoid(pre[layer], sig[layer], t_scr, k_scr)
             for j in range(h):
                 for r in range(b):
@@ -397,9 +394,7 @@ def _descent_kernel(u, w_a2_t, w_h_t, b_h, v_t, b_last, g_tw, k0, k1, k2, m_min,
                     wij = w_h_t[layer - 1, i, j]
                     for r in range(b):
                         x[i, r] += y[j, r] * wij
-            for i in range(h):
-                for r in range(b):
-                    y[i, r] = x[i, r]
+            x, y = y, x  # the gradient at the layer below; the other buffer is scratch
         for q in range(4):  # the action's gradient, the projected step
             for r in range(b):
                 x[0, r] = zero
