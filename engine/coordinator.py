@@ -90,9 +90,7 @@ class Coordinator:
         last_flush = time.monotonic()
         try:
             flying = [self._dispatch(g) if g else None for g in groups]
-            # Keep the states of this cycle and the last in the object store: a group's
-            # Expand sends what its previous round evaluated.
-            self.backend.end_round()
+            self.backend.end_round()  # between rounds: a pool that follows a cluster grows
             while any(r is not None for r in flying):
                 for i, group in enumerate(groups):
                     if flying[i] is None:

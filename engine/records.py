@@ -276,10 +276,12 @@ class Worker(_Record):
     calls: int
     rows: int
     busy_s: float  # evaluating (wall-clock)
-    fetch_s: float  # fetching pile states from the object store
+    fetch_s: float  # unpacking the pile states its calls were sent (workers.states)
     model: str
     # its CPU time while evaluating: busy_s less the time the OS gave its core to others
     cpu_s: float = option(default=0.0, omit=True)
+    # pile states it holds at the end, sent lately (workers.states)
+    held: int = option(default=0, omit=True)
 
 
 @dataclass(frozen=True)

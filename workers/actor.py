@@ -2,9 +2,8 @@
 
 One CPU each (``num_cpus=1``), pinned to a core where the OS allows, with
 PyTorch and OpenCV held to one thread, so K actors use K cores without
-oversubscription. Pile states arrive as object-store references (put once by
-the coordinator, in bundles: ``WorkerPool.put``) and are fetched here, never
-pickled per call.
+oversubscription. Pile states arrive pickled with the call, and a state the worker
+was sent lately as its content hash (``workers.states``).
 """
 
 from __future__ import annotations
@@ -17,6 +16,7 @@ import numpy as np
 import ray
 from wlplan.models.digest import state_digests
 from wlplan.workers import evaluation
+from wlplan.workers.states import StateStore
 
 # Fault tolerance: a dead actor is restarted (without limit) and its in-flight
 # calls are retried, so a killed worker costs time, never results.
@@ -97,12 +97,13 @@ class EvaluationWorker:
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
         self.cpu_s = 0.0  # this process's CPU time while evaluating (busy_s less the waits)
         self._known_settings: dict[bytes, object] = {}
+        self.store = StateStore()  # the states this worker was sent lately, by content hash
 
-    def _states(self, bundle_refs: list, picks: list) -> list:
-        """The batch's pile states from their object-store bundles (WorkerPool.put)."""
+    def _states(self, payload: bytes, evicted: tuple, reset: bool) -> list:
+        """The batch's pile states (``workers.states``: those this worker holds came as
+        their hashes)."""
         t0 = time.perf_counter()
-        bundles = [pickle.loads(b) for b in ray.get(bundle_refs)]  # pickled by WorkerPool.put
-        states = [bundles[b][i] for b, i in picks]
+        states = self.store.unpack(payload, evicted, reset)
         self.fetch_s += time.perf_counter() - t0
         return states
 
@@ -114,21 +115,23 @@ class EvaluationWorker:
             known = self._known_settings[settings] = pickle.loads(settings)
         return known
 
-    def work(self, bundle_refs: list, picks: list, n_eval: int, settings: bytes | None,
-             block: bytes | None) -> tuple:
+    def work(self, payload: bytes, evicted: tuple, reset: bool, n_eval: int,
+             settings: bytes | None, block: bytes | None) -> tuple:
         """One round's evaluation batch and expansion batch for this worker, in one call.
 
-        The states are ``picks`` into the bundles (``WorkerPool.put``): the first
-        ``n_eval`` are evaluated with ``settings`` (pickled), answered with candidate rows
-        per state (``evaluation.pack_rows``); the rest are expanded with ``block``, the
-        bytes of poses [K, 3] and actions [K, 4] side by side, one [K, 7] float64 array
+        The states are ``payload``, ``evicted`` and ``reset`` of
+        ``workers.states.StatePacker.pack``: the first ``n_eval`` are evaluated with
+        ``settings`` (pickled), answered with candidate rows per state
+        (``evaluation.pack_rows``); the rest are expanded with ``block``, the bytes of
+        poses [K, 3] and actions [K, 4] side by side, one [K, 7] float64 array
         (``workers.backends``), answered with each child's patch
         (``evaluation.pack_patches``). Returns (rows, patches), ``None`` for a part not
         asked for.
         """
-        states = self._states(bundle_refs, picks)
+        states = self._states(payload, evicted, reset)
         rows = self._evaluate(states[:n_eval], settings) if settings is not None else None
         patches = self._expand(states[n_eval:], block) if block is not None else None
+        self.store.release(states)
         del states
         self.calls += 1
         _release_memory()
@@ -166,6 +169,6 @@ class EvaluationWorker:
         return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,
                 "calls": self.calls, "rows": self.rows, "busy_s": round(self.busy_s, 3),
                 "cpu_s": round(self.cpu_s, 3),
-                "fetch_s": round(self.fetch_s, 3),
+                "fetch_s": round(self.fetch_s, 3), "held": len(self.store.held),
                 "model": self.model.identity}
 

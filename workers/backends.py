@@ -73,7 +73,8 @@ class RayBackend:
     to a worker in one call (``EvaluationWorker.work``), so a round that holds both kinds
     costs one Ray call per batch pair, not two: a call costs the driver and the worker
     milliseconds each on a loaded two-core machine. ``state_key`` names a pile state by its content
-    (``engine.cache.state_hash``): a state is put into the object store once.
+    (``engine.cache.state_hash``): each worker holds the states it was sent lately by
+    that name, and is sent those as their names (``workers.states``).
     """
 
     pipelined = True
@@ -90,18 +91,18 @@ class RayBackend:
         n = max(len(evals), len(expands))
         pairs = [(evals[i] if i < len(evals) else None, expands[i] if i < len(expands) else None)
                  for i in range(n)]
-        states = self.pool.put_batches([
-            [(self.state_key(h), h) for h in (e[0] if e else []) + list(x[0] if x else [])]
-            for e, x in pairs])
         self.pool.settle()
         futs = []
-        for (refs, picks), (e, x) in zip(states, pairs, strict=True):
+        for e, x in pairs:
+            states = (list(e[0]) if e else []) + list(x[0] if x else [])
+            for h in states:
+                self.state_key(h)  # remembered on the state: what the worker holds it by
             # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
             # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
             block = np.column_stack([x[1], x[2]]).astype(np.float64).tobytes() if x else None
             futs.append(self.pool.submit(
-                "work", refs, picks, len(e[0]) if e else 0,
-                _settings_bytes(e[1]) if e else None, block, cost=len(picks), settle=False))
+                "work", len(e[0]) if e else 0, _settings_bytes(e[1]) if e else None, block,
+                states=states, cost=len(states), settle=False))
         return evals, expands, futs
 
     def gather(self, pending):

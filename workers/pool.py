@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import logging
 import os
-import pickle
 import sys
 import time
 
 from wlplan.models.errors import InputError
+from wlplan.workers.states import StatePacker, StatesMissing
 
 log = logging.getLogger(__name__)
 
@@ -255,12 +255,12 @@ class WorkerPool:
         self._starting: list[tuple] = []  # (actor, its info() call): started, no work yet
         self._failed = 0  # CPUs whose actor failed to start: not tried again
         self._looked = time.monotonic()
-        # state hash -> (bundle ObjectRef, index), for the states of this round and the
-        # last one: an Expand round sends the states the round before evaluated, and
-        # nothing older is sent again (the coordinator's cache answers it). Holding more
-        # only pins object-store memory (an LRU of 4,096 states pinned ~1 GB).
-        self._refs: dict[str, tuple] = {}
-        self._last_refs: dict[str, tuple] = {}
+        # actor index -> what that worker holds of the states sent to it (workers.states)
+        self._packers: dict[int, StatePacker] = {}
+        # call in flight that sends states -> (actor index, its packer's epoch, method,
+        # states, other arguments, cost): what a worker that lost its store is sent again
+        self._sent: dict = {}
+        self.resent = 0  # calls sent again to a worker that had lost its states
         self._next = 0
         self._owed: dict = {}  # call in flight -> (actor index, cost)
         self._load: dict[int, float] = {}  # actor index -> cost of its calls in flight
@@ -283,55 +283,8 @@ class WorkerPool:
     def __len__(self) -> int:
         return len(self.actors)
 
-    def put(self, items: list[tuple[str, object]]) -> tuple[list, list[tuple[int, int]]]:
-        """Object-store addresses of the states ``[(content hash, hf), ...]``.
-
-        The states not sent in this round or the last go into the store together, as
-        one bundle: a ``ray.put`` costs ~0.7 ms whatever its size, ~30 of them per
-        round were a tenth of a job's wall-clock, and a bundle of a batch's new
-        states is one. Returns the distinct bundle references and, per state,
-        (index into those references, index inside that bundle).
-        """
-        import ray
-
-        found, new = {}, []
-        for key, hf in items:
-            if key in found:
-                continue
-            at = self._refs.get(key) or self._last_refs.get(key)
-            if at is None:
-                new.append((key, hf))
-            else:
-                found[key] = at
-        if new:
-            # pickled here, by the C pickler: Ray's cloudpickle calls back into Python for
-            # every object of a bundle (a state, its parent, ...), twice the time
-            ref = ray.put(pickle.dumps(tuple(hf for _, hf in new), protocol=5))
-            for i, (key, _) in enumerate(new):
-                found[key] = (ref, i)
-        refs, slot = [], {}
-        picks = []
-        for key, _ in items:
-            ref, i = found[key]
-            self._refs[key] = (ref, i)
-            b = slot.setdefault(ref, len(refs))
-            if b == len(refs):
-                refs.append(ref)
-            picks.append((b, i))
-        return refs, picks
-
-    def put_batches(self, batches: list[list[tuple[str, object]]]) -> list[tuple[list, list]]:
-        """:meth:`put` batch by batch: per batch, the references it uses and its picks into
-        them. A batch's new states are a bundle of their own, not one bundle for the
-        round: every call unpickles each bundle it references whole, so a round-wide
-        bundle would cost each of a round's calls the whole round's states (the study's
-        rounds of a few thousand states: 85 ms a call)."""
-        return [self.put(batch) for batch in batches]
-
     def end_round(self) -> None:
-        """Release the references of states not sent in this round or the last; a pool
-        that follows its cluster also grows here (:meth:`_grow`)."""
-        self._last_refs, self._refs = self._refs, {}
+        """Between two rounds: a pool that follows its cluster grows here (:meth:`_grow`)."""
         if self._follow:
             self._grow()
 
@@ -381,24 +334,47 @@ class WorkerPool:
             for fut in done:
                 self._settle(fut)
 
-    def submit(self, method: str, *args, cost: float = 1.0, settle: bool = True):
+    def submit(self, method: str, *args, states: list | None = None, cost: float = 1.0,
+               settle: bool = True):
         """Send one batch to the actor with the least work in flight, ties to the next in
         turn; returns a future. ``cost``: the batch's work in any unit shared by all
         calls (the backends give its states: evaluating a state and expanding one cost
         about the same). With two groups of searches in flight,
         a round's batches then fill in behind what each worker still has of the other
         group's, instead of queueing behind the busier one. ``settle=False``: the caller
-        has just called :meth:`settle` for a run of submits."""
+        has just called :meth:`settle` for a run of submits. ``states``: pile states
+        the call takes first, packed for the actor it goes to (``workers.states``: what
+        that worker holds travels as its hash), as ``(payload, evicted, reset)``."""
         if settle:
             self.settle()
         n = len(self.actors)
         i = min(range(n), key=lambda j: (self._load.get((self._next + j) % n, 0.0), j))
         i = (self._next + i) % n
         self._next = i + 1
-        fut = getattr(self.actors[i], method).remote(*args)
+        return self._submit_to(i, method, args, states, cost)
+
+    def _submit_to(self, i: int, method: str, args: tuple, states, cost: float):
+        if states is None:
+            fut = getattr(self.actors[i], method).remote(*args)
+        else:
+            packer = self._packers.setdefault(i, StatePacker())
+            fut = getattr(self.actors[i], method).remote(*packer.pack(states), *args)
+            self._sent[fut] = (i, packer.epoch, method, states, args, cost)
         self._owed[fut] = (i, cost)
         self._load[i] = self._load.get(i, 0.0) + cost
         return fut
+
+    def _resend(self, fut):
+        """A call whose worker holds none of the states it named (Ray restarted it):
+        that worker's record starts afresh and the call goes to it again."""
+        i, epoch, method, states, args, cost = self._sent.pop(fut)
+        packer = self._packers[i]
+        if packer.epoch == epoch:  # the first of its calls to fail: forget what it held
+            log.warning("worker %d lost the states it held (restarted?); sending them again",
+                        i)
+            packer.reset()
+        self.resent += 1
+        return self._submit_to(i, method, args, states, cost)
 
     def _settle(self, fut) -> None:
         owed = self._owed.pop(fut, None)
@@ -406,7 +382,8 @@ class WorkerPool:
             self._load[owed[0]] -= owed[1]
 
     def as_completed(self, futures: list):
-        """``(index into futures, result)`` for each call, in the order they finish."""
+        """``(index into futures, result)`` for each call, in the order they finish; a
+        call that met :class:`workers.states.StatesMissing` is sent again first."""
         import ray
 
         index = {fut: i for i, fut in enumerate(futures)}
@@ -415,7 +392,15 @@ class WorkerPool:
             done, waiting = ray.wait(waiting, num_returns=1, fetch_local=True)
             for fut in done:
                 self._settle(fut)
-                yield index[fut], ray.get(fut)
+                try:
+                    value = ray.get(fut)
+                except StatesMissing:
+                    again = self._resend(fut)
+                    index[again] = index.pop(fut)
+                    waiting.append(again)
+                    continue
+                self._sent.pop(fut, None)
+                yield index[fut], value
 
     def call_each(self, fn, calls: list[tuple]):
         """``fn(model, vturn, *args)`` for each ``args`` of ``calls``, dealt round robin

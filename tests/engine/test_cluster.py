@@ -217,8 +217,7 @@ class TestThePoolFollowsTheCluster:
             # After the job's first round is sent: a machine joins the running job.
             joined.append(_local_cluster().add_local_node(one_node, 1))
             # Hold the driver between rounds, as a long round would, until the pool has
-            # let the new node's actor in by itself. Each end_round also drops the state
-            # references it holds; the next round puts again what it needs.
+            # let the new node's actor in by itself.
             before, deadline = len(pool), time.monotonic() + 120
             while len(pool) == before:
                 assert time.monotonic() < deadline, "the new node's actor never joined"

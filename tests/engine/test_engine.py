@@ -2,7 +2,6 @@
 
 import json
 import os
-import pickle
 import subprocess
 import sys
 from pathlib import Path
@@ -277,6 +276,9 @@ def test_killed_worker_is_restarted_and_the_job_finishes(tmp_path, serial, table
     pool.shutdown()
     assert rounds["n"] >= 2
     assert pid_after != pid_before  # the actor really died and was restarted
+    # the restarted worker held none of the states it was sent before: told so, the
+    # coordinator sent them again (workers.states)
+    assert pool.resent >= 1
     for label, (result, _) in done.items():
         ref = serial[label]
         assert [c.pose.tolist() for c in result.cycles] == [c.pose.tolist() for c in ref.cycles]
@@ -640,23 +642,35 @@ def test_a_batch_answer_travels_as_one_array_and_comes_back_the_same_in_copies()
         assert not np.shares_memory(b[4], packed[1])
 
 
-def test_each_batch_of_a_round_has_a_bundle_of_its_own(ray_two_cpus, table):
-    """A call unpickles every bundle it references whole: batches of one round share no
-    bundle unless they send the same state, so no call pays for the others' states."""
-    import ray
+def test_each_worker_holds_what_it_was_sent_and_is_sent_it_again_as_hashes(
+        ray_two_cpus, table):
+    """A worker keeps the states of its calls (workers.states): the coordinator's record
+    of each worker's states is what the worker holds, and a state sent before costs
+    its hash, not its map."""
+    from wlplan.models.candidates import Settings
     from wlplan.workers.pool import WorkerPool
 
+    settings = Settings()
+    hfs = [reference_pile(s) for s in range(3)]
     pool = WorkerPool(MODEL, table, workers=2)
     try:
-        hfs = [reference_pile(s) for s in range(3)]
-        (refs_a, picks_a), (refs_b, picks_b) = pool.put_batches(
-            [[("a", hfs[0]), ("b", hfs[1])], [("c", hfs[2])]])
-        assert len(refs_a) == 1 and len(refs_b) == 1 and refs_a[0] != refs_b[0]
-        assert [len(pickle.loads(ray.get(r))) for r in (refs_a[0], refs_b[0])] == [2, 1]
-        assert picks_a == [(0, 0), (0, 1)] and picks_b == [(0, 0)]
-        # a state sent before travels by its earlier reference, not in a new bundle
-        ((refs_c, picks_c),) = pool.put_batches([[("c", hfs[2])]])
-        assert refs_c == refs_b and picks_c == [(0, 0)]
+        backend = backends.RayBackend(pool, state_hash)
+        first = list(backend.gather(backend.submit([(hfs[:2], settings), (hfs[2:], settings)],
+                                                   [])))
+        held = {i: set(p._held) for i, p in pool._packers.items()}
+        assert sorted(len(v) for v in held.values()) == [1, 2]
+        assert sorted(w["held"] for w in pool.info()) == [1, 2]
+        sizes = []
+        for i in held:  # the same states again, each batch to the worker holding it
+            payload, evicted, reset = pool._packers[i].pack(
+                [h for h in hfs if state_hash(h) in held[i]])
+            sizes.append(len(payload))
+        assert max(sizes) < 1_000
+        again = list(backend.gather(backend.submit([(hfs[:2], settings), (hfs[2:], settings)],
+                                                   [])))
+        by_k = {k: rows for k, rows, _ in first}
+        for k, rows, _ in again:
+            assert all(np.array_equal(a, b) for a, b in zip(rows, by_k[k], strict=True))
     finally:
         pool.shutdown()
 
