@@ -21,7 +21,7 @@ from collections.abc import Generator
 from dataclasses import dataclass, field
 
 import numpy as np
-from wlplan.models.candidates import Candidates, Settings
+from wlplan.models.candidates import Candidates, Settings, greedy_cost
 from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield
 
@@ -90,6 +90,27 @@ def first_argmin(q: np.ndarray) -> int:
     return int(np.flatnonzero(q <= lo + _TIE * max(abs(lo), 1.0))[0])
 
 
+def greedy_picks(evals: list[Candidates], settings: Settings) -> tuple[np.ndarray, np.ndarray]:
+    """Per state of a frontier: the index of its greedy candidate (−1 where it has
+    none) [K] and that candidate's cost [K] (0 where none): ``first_argmin`` of
+    ``Candidates.cost("greedy")`` state by state, bit for bit, computed for the whole
+    frontier at once (the coordinator scores every state a search is answered)."""
+    sizes = np.fromiter((len(c) for c in evals), np.int64, len(evals))
+    j, best = np.full(len(evals), -1), np.zeros(len(evals))
+    has = sizes > 0
+    if not has.any():
+        return j, best
+    cost = greedy_cost(np.concatenate([c.load for c in evals]),
+                       np.concatenate([c.vturn for c in evals]), settings)
+    starts = (np.cumsum(sizes) - sizes)[has]
+    lo = np.minimum.reduceat(cost, starts)
+    ok = np.flatnonzero(cost <= np.repeat(lo + _TIE * np.maximum(np.abs(lo), 1.0),
+                                          sizes[has]))
+    first = ok[np.searchsorted(ok, starts)]
+    j[has], best[has] = first - starts, cost[first]
+    return j, best
+
+
 def check_search(strategy: str, depth: int, horizon: int) -> None:
     """Validate a search's knobs; InputError naming the problem."""
     if strategy not in STRATEGIES:
@@ -143,16 +164,10 @@ def _rollout(frontier: list[Heightfield], levels: int, settings: Settings):
     for level in range(levels):
         evals = yield Evaluate(tuple(frontier), settings)
         asked += sum(len(c) for c in evals)
-        picks = []
-        for k, c in enumerate(evals):
-            if len(c) == 0:
-                total[k] += penalty
-                picks.append(None)
-                continue
-            cost = c.cost("greedy", settings)
-            j = first_argmin(cost)
-            total[k] += cost[j]
-            picks.append((c.poses[j], c.a_load[j]))
+        j, cost = greedy_picks(evals, settings)
+        total += np.where(j >= 0, cost, penalty)
+        picks = [(c.poses[i], c.a_load[i]) if i >= 0 else None
+                 for c, i in zip(evals, j.tolist(), strict=True)]
         if level == levels - 1:
             break
         alive = [k for k, pk in enumerate(picks) if pk is not None]

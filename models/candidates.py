@@ -72,7 +72,14 @@ class Candidates:
         if strategy == "nominal":
             p = self.performance(settings.norm)
             return (p["vturn1"] + p["vturn2"]) @ w  # Q_nominal
-        return _summed_performance(self.load, self.vturn, settings.norm) @ w  # Q_greedy = wᵀP
+        return greedy_cost(self.load, self.vturn, settings)  # Q_greedy = wᵀP
+
+
+def greedy_cost(load: np.ndarray, vturn: np.ndarray, settings: Settings) -> np.ndarray:
+    """Q_greedy = wᵀP [I] of candidates' load [I, 3] and V-turn costs [I, 4]: a row's
+    cost is the same to the last bit in any batch (a test pins it), so the search
+    scores a whole frontier's candidates at once."""
+    return _summed_performance(load, vturn, settings.norm) @ np.asarray(settings.weights)
 
 
 def _summed_performance(load: np.ndarray, vturn: np.ndarray, norm) -> np.ndarray:

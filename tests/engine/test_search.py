@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 from wlplan.engine.evaluators import BatchedEvaluator, SerialEvaluator, run
-from wlplan.engine.search import first_argmin, plan
+from wlplan.engine.search import first_argmin, greedy_picks, plan
 from wlplan.models.candidates import Settings
 from wlplan.models.errors import InputError
 
@@ -32,6 +32,34 @@ def reference_q(evaluate, expand, state, depth: int, remaining: int,
 
 def evaluator(model, vturn=None, cls=BatchedEvaluator):
     return cls(model, vturn or FakeVTurn(), candidates=candidates)
+
+
+def test_a_frontier_is_scored_at_once_as_state_by_state_bit_for_bit():
+    """greedy_picks: first_argmin of each state's greedy costs, for a whole frontier,
+    with states that have no candidate and exact ties among them."""
+    from wlplan.models.candidates import Candidates, Settings
+
+    rng = np.random.default_rng(11)
+    for w in ((1.0, 1.0, 1.0), (2.0, 1.0, 4.0), (0.3, 7.1, 0.01)):
+        s = Settings(weights=w)
+        evals = []
+        for n in rng.integers(0, 25, 40):
+            load = np.column_stack([rng.uniform(0, 6000, n), rng.uniform(5, 20, n),
+                                    rng.uniform(1e5, 9e5, n)])
+            vturn = rng.uniform(5, 2e6, (n, 4))
+            if n > 3:
+                load[2], vturn[2] = load[1], vturn[1]  # a tie: the lower index wins
+            evals.append(Candidates(rng.normal(size=(n, 3)), rng.uniform(size=(n, 4)),
+                                    load, vturn))
+        j, cost = greedy_picks(evals, s)
+        for k, c in enumerate(evals):
+            if len(c) == 0:
+                assert j[k] == -1 and cost[k] == 0
+                continue
+            q = c.cost("greedy", s)
+            assert j[k] == first_argmin(q) and cost[k] == q[j[k]]
+    j, cost = greedy_picks([Candidates.from_rows(np.zeros((0, 14)))] * 3, Settings())
+    assert j.tolist() == [-1] * 3 and cost.tolist() == [0.0] * 3
 
 
 def test_first_argmin_breaks_ties_on_the_lowest_index():

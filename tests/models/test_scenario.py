@@ -52,6 +52,8 @@ def test_greedy_cost_is_the_summed_performance_bit_for_bit():
         s = Settings(weights=w)
         ref = sum(performance(load, vturn, s.norm).values()) @ np.asarray(w)
         assert np.array_equal(c.cost("greedy", s), ref)
-        for k in (1, 3, 17):  # the search's own batch sizes
-            part = Candidates(c.poses[:k], c.a_load[:k], load[:k].copy(), vturn[:k].copy())
-            assert np.array_equal(part.cost("greedy", s), ref[:k])
+        for a, k in ((0, 1), (0, 3), (0, 17), (5, 13), (301, 17)):  # a state's rows alone,
+            # and anywhere in a frontier's (engine.search.greedy_picks scores them at once)
+            part = Candidates(c.poses[a:a + k], c.a_load[a:a + k], load[a:a + k].copy(),
+                              vturn[a:a + k].copy())
+            assert np.array_equal(part.cost("greedy", s), ref[a:a + k])
