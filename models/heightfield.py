@@ -145,7 +145,7 @@ class _Patched(Heightfield):
 
     def __reduce__(self):
         # The parent and the box, never the made map: states that share ancestors pickle
-        # (into one bundle for the workers) with each ancestor's map once.
+        # (into one call's payload for a worker) with each ancestor's map once.
         d = self.__dict__
         digests = (d["_content_hash"], d["_entry_digest"]) if "_content_hash" in d else None
         # The box goes in-band, as bytes: an array would be an out-of-band buffer of Ray's

@@ -1,11 +1,12 @@
 """Pile states on their way to a worker, which holds the ones it was sent lately.
 
-A call's states travel as one pickle. A state is mostly its root map (a whole
-180 × 320 map, 230 kB) and a chain of boxes the loadings since changed
-(``Heightfield.patched``), and the states of a job share a few dozen roots: sent
-whole, a call's states were ~1 MB (five roots), most of it maps the worker had
-been sent before. So each worker keeps the states it was sent, by content hash,
-and a state it holds travels as its hash.
+A call's states travel as one pickle. A state is mostly its root map (a whole 180 ×
+320 map, 230 kB) and a chain of boxes the loadings since changed
+(``Heightfield.patched``), and the states of one search share its root (a closed-
+loop search gets a new one each executed cycle): sent whole, every call would carry
+the roots of its searches again. So each worker keeps the states it was sent, by
+content hash, and a state it holds travels as its hash. A held state keeps its
+ancestors in memory too, held or not.
 
 The coordinator's side (:class:`StatePacker`, one per worker) decides what the
 worker holds: a least-recently-sent list within ``HELD_BYTES``, and the keys it
