@@ -46,9 +46,6 @@ class StatePacker:
         self.epoch = 0  # bumped by each reset: a call remembers the epoch it was packed in
         self._reset_due = False
 
-    def __contains__(self, key: str) -> bool:
-        return key in self._held
-
     def reset(self) -> None:
         """Forget what the worker holds; the next call tells it to drop everything."""
         self._held.clear()
@@ -67,9 +64,6 @@ class StatePacker:
         pickler.dump(tuple(states))
         reset, self._reset_due = self._reset_due, False
         return buf.getvalue(), tuple(pickler.evicted), reset
-
-    def _touch(self, key: str) -> None:
-        self._held.move_to_end(key)
 
     def _add(self, key: str, nbytes: int, evicted: dict) -> None:
         self._held[key] = nbytes
@@ -98,7 +92,7 @@ class _Pickler(pickle.Pickler):
             return NotImplemented
         packer = self.packer
         if key in packer._held:
-            packer._touch(key)
+            packer._held.move_to_end(key)
             return _held, (key,)
         digests = (key, d["_entry_digest"])
         if isinstance(obj, _Patched):
