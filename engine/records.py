@@ -282,6 +282,8 @@ class Worker(_Record):
     cpu_s: float = option(default=0.0, omit=True)
     # pile states it holds at the end, sent lately (workers.states)
     held: int = option(default=0, omit=True)
+    # times it handed freed heap back to the OS (workers.actor._release_memory)
+    trims: int = option(default=0, omit=True)
 
 
 @dataclass(frozen=True)

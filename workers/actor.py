@@ -36,27 +36,50 @@ def _pin(index: int) -> int | None:
     return core
 
 
-def _release_memory(min_interval_s: float = 1.0) -> None:
-    """Hand freed heap back to the OS (glibc only; a no-op elsewhere), at most once a second.
+def _release_memory(min_interval_s: float = 1.0, keep_free_bytes: int = 256 << 20) -> bool:
+    """Hand freed heap back to the OS once more than ``keep_free_bytes`` of it is free
+    (glibc only; a no-op elsewhere); looks at most once a second. Returns whether it
+    trimmed.
 
-    A batch's Φ/ψ activations and fetched piles are freed after each call, but
-    glibc keeps the pages in its per-thread arenas: without this a worker's
-    resident memory only ever grows to its largest batch's high-water mark. A trim
-    walks the whole heap (1–3 ms measured), so back-to-back calls share one.
+    A batch's Φ/ψ activations and its piles are freed after each call, but glibc
+    keeps the pages in its arenas: without a trim a worker's resident memory stays at
+    its largest batch's high-water mark. But a trim also returns the pages that the
+    next batches use again, and faulting them back in costs a worker trimmed every
+    second about a tenth of its CPU, while its heap holds only ~100 MB free between
+    calls on the study's jobs (docs/engine.md). So the heap is trimmed only when it
+    holds more than ``keep_free_bytes`` free: memory still comes back after a large
+    batch, and the pages of the usual ones stay mapped. Without ``mallinfo2`` (glibc
+    before 2.33) nothing is trimmed.
     """
     global _LIBC, _LAST_TRIM
     if _LIBC is None:
-        try:
-            import ctypes
-
-            _LIBC = ctypes.CDLL("libc.so.6")
-            _LIBC.malloc_trim  # noqa: B018 - raises AttributeError where it is missing
-        except (OSError, AttributeError):
-            _LIBC = False
+        _LIBC = _load_libc()
     now = time.monotonic()
-    if _LIBC and now - _LAST_TRIM >= min_interval_s:
-        _LIBC.malloc_trim(0)
-        _LAST_TRIM = now
+    if not _LIBC or now - _LAST_TRIM < min_interval_s:
+        return False
+    _LAST_TRIM = now
+    if _LIBC.mallinfo2().fordblks <= keep_free_bytes:
+        return False
+    _LIBC.malloc_trim(0)
+    return True
+
+
+def _load_libc():
+    """glibc with ``mallinfo2`` (2.33 and later) typed for its struct, or False."""
+    import ctypes
+
+    class MallInfo2(ctypes.Structure):
+        _fields_ = [(name, ctypes.c_size_t) for name in (
+            "arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks",
+            "uordblks", "fordblks", "keepcost")]
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallinfo2.restype = MallInfo2
+        libc.malloc_trim  # noqa: B018 - raises AttributeError where it is missing
+    except (OSError, AttributeError):
+        return False
+    return libc
 
 
 _LAST_TRIM = float("-inf")
@@ -92,6 +115,7 @@ class EvaluationWorker:
             keep_heap_pages()
         self.model, self.vturn = model, vturn
         self.calls = 0  # work calls answered
+        self.trims = 0  # heap trims after them (_release_memory)
         self.rows = 0
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
@@ -134,7 +158,7 @@ class EvaluationWorker:
         self.store.release(states)
         del states
         self.calls += 1
-        _release_memory()
+        self.trims += _release_memory()
         return rows, patches
 
     def _evaluate(self, states: list, settings: bytes) -> tuple:
@@ -167,8 +191,8 @@ class EvaluationWorker:
     def info(self) -> dict:
         ctx = ray.get_runtime_context()
         return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,
-                "calls": self.calls, "rows": self.rows, "busy_s": round(self.busy_s, 3),
-                "cpu_s": round(self.cpu_s, 3),
+                "calls": self.calls, "trims": self.trims, "rows": self.rows,
+                "busy_s": round(self.busy_s, 3), "cpu_s": round(self.cpu_s, 3),
                 "fetch_s": round(self.fetch_s, 3), "held": len(self.store.held),
                 "model": self.model.identity}
 
