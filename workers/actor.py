@@ -45,7 +45,7 @@ def _release_memory(min_interval_s: float = 1.0, keep_free_bytes: int = 256 << 2
     keeps the pages in its arenas: without a trim a worker's resident memory stays at
     its largest batch's high-water mark. But a trim also returns the pages that the
     next batches use again, and faulting them back in costs a worker trimmed every
-    second about a tenth of its CPU, while its heap holds only ~100 MB free between
+    second about a seventh of its CPU, while its heap holds only ~100 MB free between
     calls on the study's jobs (docs/engine.md). So the heap is trimmed only when it
     holds more than ``keep_free_bytes`` free: memory still comes back after a large
     batch, and the pages of the usual ones stay mapped. Without ``mallinfo2`` (glibc
