@@ -12,6 +12,13 @@ from wlplan.workers.states import StatePacker, StatesMissing
 
 log = logging.getLogger(__name__)
 
+# A call's arguments and answers up to this size travel inside the call on the embedded
+# Ray instead of through its object store (Ray's default: 100 kB). Most calls send more
+# than that (the boxes of a round's new children; the median ~230 kB, the largest ~2 MB)
+# and a third of the answers do: each such object costs the driver a put and a seal or a
+# fetch; inline, its CPU over the study's pile-3 and pile-13 slice is ~10 % lower.
+_INLINE_BYTES = 8 << 20
+
 # How often a pool that follows a cluster asks it for its CPUs: one GCS call, against
 # rounds of ~50 ms, and a node's actors need seconds to start anyway.
 _LOOK_EVERY_S = 2.0
@@ -45,7 +52,8 @@ def init_ray(*, address: str | None = None, workers: int | None = None) -> None:
         try:
             ray.init(address="local", num_cpus=max(workers or 0, os.cpu_count() or 1),
                      object_store_memory=store,
-                     include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+                     include_dashboard=False, log_to_driver=False, logging_level="ERROR",
+                     _system_config={"max_direct_call_object_size": _INLINE_BYTES})
         except BaseException:
             # Ctrl-C while Ray starts: what it started so far (its agents outlive the
             # driver otherwise, one still listening on loopback) goes with us.
