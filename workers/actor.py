@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import threading
 import time
 
 import numpy as np
@@ -36,20 +37,24 @@ def _pin(index: int) -> int | None:
     return core
 
 
-def _release_memory(min_interval_s: float = 1.0, keep_free_bytes: int = 256 << 20) -> bool:
-    """Hand freed heap back to the OS once more than ``keep_free_bytes`` of it is free
-    (glibc only; a no-op elsewhere); looks at most once a second. Returns whether it
-    trimmed.
+# What a busy worker's heap may hold free before a call ends with a trim, and how long a
+# worker waits without a call before it trims whatever is free (_trim_when_idle).
+_BUSY_KEEP_BYTES = 1 << 30
+_IDLE_S = 1.0
+
+
+def _release_memory(min_interval_s: float = 1.0, keep_free_bytes: int = _BUSY_KEEP_BYTES) -> bool:
+    """Hand freed heap back to the OS if more than ``keep_free_bytes`` of it is free
+    (glibc only; a no-op elsewhere); looks at most once per ``min_interval_s``. Returns
+    whether it trimmed.
 
     A batch's Φ/ψ activations and its piles are freed after each call, but glibc
-    keeps the pages in its arenas: without a trim a worker's resident memory stays at
-    its largest batch's high-water mark. But a trim also returns the pages that the
-    next batches use again, and faulting them back in costs a worker trimmed every
-    second about a seventh of its CPU, while its heap holds only ~100 MB free between
-    calls on the study's jobs (docs/engine.md). So the heap is trimmed only when it
-    holds more than ``keep_free_bytes`` free: memory still comes back after a large
-    batch, and the pages of the usual ones stay mapped. Without ``mallinfo2`` (glibc
-    before 2.33) nothing is trimmed.
+    keeps the pages in its arenas, and the next batches use them again: a trim hands
+    them back and the next batch faults them in anew, which costs a worker trimmed
+    after every second's calls about a seventh of its CPU (docs/engine.md). So a busy
+    worker trims only past ``_BUSY_KEEP_BYTES`` (1 GB) free (after an unusually large batch),
+    and an idle one everything (:func:`_trim_when_idle`). Without ``mallinfo2``
+    (glibc before 2.33) nothing is trimmed.
     """
     global _LIBC, _LAST_TRIM
     if _LIBC is None:
@@ -62,6 +67,19 @@ def _release_memory(min_interval_s: float = 1.0, keep_free_bytes: int = 256 << 2
         return False
     _LIBC.malloc_trim(0)
     return True
+
+
+def _trim_when_idle(worker, idle_s: float = _IDLE_S) -> None:
+    """A worker's trimming thread: once no call has run for ``idle_s``, one trim of what
+    its heap holds free, so its memory follows its work without a busy worker faulting
+    its pages back in. ``worker``: anything with ``idle_since`` (monotonic seconds, or
+    None while a call runs or after this thread trimmed) and a ``trims`` count."""
+    while True:
+        time.sleep(idle_s / 2)
+        since = worker.idle_since
+        if since is not None and time.monotonic() - since >= idle_s:
+            worker.idle_since = None  # once per idle spell
+            worker.trims += _release_memory(min_interval_s=0.0, keep_free_bytes=16 << 20)
 
 
 def _load_libc():
@@ -115,7 +133,10 @@ class EvaluationWorker:
             keep_heap_pages()
         self.model, self.vturn = model, vturn
         self.calls = 0  # work calls answered
-        self.trims = 0  # heap trims after them (_release_memory)
+        self.trims = 0  # heap trims (_release_memory)
+        self.idle_since: float | None = time.monotonic()  # no call since (_trim_when_idle)
+        threading.Thread(target=_trim_when_idle, args=(self,), daemon=True,
+                         name="wlplan-trim").start()
         self.rows = 0
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
         self.fetch_s = 0.0  # time spent fetching pile states from the object store
@@ -152,6 +173,7 @@ class EvaluationWorker:
         (``evaluation.pack_patches``). Returns (rows, patches), ``None`` for a part not
         asked for.
         """
+        self.idle_since = None
         states = self._states(payload, evicted, reset)
         rows = self._evaluate(states[:n_eval], settings) if settings is not None else None
         patches = self._expand(states[n_eval:], block) if block is not None else None
@@ -159,6 +181,7 @@ class EvaluationWorker:
         del states
         self.calls += 1
         self.trims += _release_memory()
+        self.idle_since = time.monotonic()
         return rows, patches
 
     def _evaluate(self, states: list, settings: bytes) -> tuple:
