@@ -139,7 +139,7 @@ class EvaluationWorker:
                          name="wlplan-trim").start()
         self.rows = 0
         self.busy_s = 0.0  # time spent evaluating, for the job's utilisation figure
-        self.fetch_s = 0.0  # time spent fetching pile states from the object store
+        self.fetch_s = 0.0  # time spent unpacking the pile states its calls were sent
         self.cpu_s = 0.0  # this process's CPU time while evaluating (busy_s less the waits)
         self._known_settings: dict[bytes, object] = {}
         self.store = StateStore()  # the states this worker was sent lately, by content hash

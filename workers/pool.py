@@ -16,7 +16,7 @@ log = logging.getLogger(__name__)
 # Ray instead of through its object store (Ray's default: 100 kB). Most calls send more
 # than that (the boxes of a round's new children; the median ~230 kB, the largest ~2 MB)
 # and a third of the answers do: each such object costs the driver a put and a seal or a
-# fetch; inline, its CPU over the study's pile-3 and pile-13 slice is ~10 % lower.
+# fetch, and the raylet's store its bookkeeping (docs/engine.md has the measurement).
 _INLINE_BYTES = 8 << 20
 
 # How often a pool that follows a cluster asks it for its CPUs: one GCS call, against
