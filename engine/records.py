@@ -284,6 +284,8 @@ class Worker(_Record):
     held: int = option(default=0, omit=True)
     # times it handed freed heap back to the OS (workers.actor._release_memory)
     trims: int = option(default=0, omit=True)
+    # of its calls, those from a peer planning whole piles (workers.backends.AssistedBackend)
+    assists: int = option(default=0, omit=True)
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,9 @@ process: no hashing, packing or child rebuilding in this process, no Ray call pe
 batch, and the coordinator's work runs on the workers' cores. A worker plans several
 piles at once (:func:`window_for`: the more searches a job graph holds, the wider its
 batches), the largest first; each worker takes the next pile as soon as one of its
-own is planned (``WorkerPool.stream_dealt``).
+own is planned (``WorkerPool.stream_dealt``). Once none are left, a worker that has
+planned all of its own computes a share of each round of those still planning
+(``workers.backends.AssistedBackend``), so the job graph's last piles run on every core.
 
 Rounds (this process dispatching every round's batches to all workers) remain for
 jobs with few piles, where whole piles would leave workers idle, and for a cluster,
@@ -72,8 +74,8 @@ def window_for(n: int, workers: int) -> int:
     a job graph holds, the wider its batches (a prediction costs ~13 % less with five
     piles at once than with one, docs/engine.md); with half of them dealt at the start,
     the rest go to whichever worker frees a place first. When none are left, each
-    worker still holds a window, so one may finish its last well before the other
-    (the study's two workers, 63 s apart: docs/study/discussion.md)."""
+    worker still holds a window: a worker that finishes its own then computes a share
+    of the others' batches (``workers.backends.AssistedBackend``)."""
     return max(1, math.ceil(n / (2 * max(workers, 1))))
 
 
@@ -88,6 +90,7 @@ class Shards:
     every_s: float = 0.5  # how often a worker reports its cycles
     rounds: int = 0
     waited: int = 0
+    assisted: int = 0  # batch pairs a worker computed for another's piles
     failed: dict = field(default_factory=dict)
 
     def run(self, specs: list, piles: dict, on_cycles) -> dict[str, tuple]:
@@ -117,9 +120,10 @@ class Shards:
                     done.update(results)
                     self.failed.update(failed)
             else:
-                rounds, waited, stats = value
+                rounds, waited, assisted, stats = value
                 self.rounds += rounds
                 self.waited += waited
+                self.assisted += assisted
                 for name, n in stats.items():
                     setattr(self.cache.stats, name, getattr(self.cache.stats, name) + n)
         return done
@@ -136,13 +140,20 @@ def plan_piles(model, vturn, items: list, hand, cache_path: str | None, every_s:
     process against the store at ``cache_path``: a pile joins as soon as another's
     searches have all finished.
 
-    Yields ``(rows, item)`` pairs: ``("cycles", n)``, n cycles planned so far (at most
-    every ``every_s`` seconds, ``rows`` 0); ``("pile", (index, results, failed))`` when
-    a pile's searches have all finished, ``rows`` the predictions they computed; and
-    last ``("done", (rounds, waited, cache counts))``. The worker keeps its view of the
-    store from job graph to job graph (opening one reads its whole index).
+    Once the dealer has none left, the resting peers (``hand.helpers()``) compute a share
+    of each round (``workers.backends.AssistedBackend``); when this worker has planned
+    all it took, it rests itself (``hand.rest()``) and its peers may send it theirs.
+
+    Yields ``(rows, waited_s, item)``: ``rows`` the predictions this process computed
+    and ``waited_s`` the seconds it waited for peers, since the last item; ``item``
+    ``("cycles", n)``, n cycles planned so far (at most every ``every_s`` seconds);
+    ``("pile", (index, results, failed))`` when a pile's searches have all finished;
+    and last ``("done", (rounds, waited, assisted, cache counts))``. The worker keeps
+    its view of the store from job graph to job graph (opening one reads its whole
+    index).
     """
-    from wlplan.workers.backends import LocalBackend
+    from wlplan.engine.cache import state_hash
+    from wlplan.workers.backends import AssistedBackend
 
     hand.restart()  # after a restart: what this worker had taken goes back to the dealer
     cache = _CACHES.get(cache_path)
@@ -171,8 +182,16 @@ def plan_piles(model, vturn, items: list, hand, cache_path: str | None, every_s:
     first: dict = {}
     while len(live) < window and (k := hand.take()) is not None:
         first.update(searches_of(k))
-    coord = Coordinator(LocalBackend(model, vturn), model_id=model.identity,
-                        vturn_id=vturn.param_hash, cache=cache)
+    backend = AssistedBackend(model, vturn, state_key=state_hash, helpers=hand.helpers,
+                              lost=hand.lost, me=hand.worker)
+    coord = Coordinator(backend, model_id=model.identity, vturn_id=vturn.param_hash,
+                        cache=cache)
+    told = [0, 0.0]  # rows and waited seconds reported so far
+
+    def since() -> tuple[int, float]:
+        rows, waited = backend.rows - told[0], backend.waited_s - told[1]
+        told[:] = backend.rows, backend.waited_s
+        return rows, waited
 
     def finished(done: dict):
         for k in [k for k, labels in live.items()
@@ -192,14 +211,15 @@ def plan_piles(model, vturn, items: list, hand, cache_path: str | None, every_s:
             break
         for k, results, failed in finished(done):
             cache.flush()  # the pile's answers are on disk before its plans are sent
-            yield sum(c.computed for _, c in results.values()), ("pile", (k, results, failed))
+            yield *since(), ("pile", (k, results, failed))
             hand.done(k)
         if time.monotonic() - last >= every_s:
             last = time.monotonic()
-            yield 0, ("cycles", cycles[0])
+            yield *since(), ("cycles", cycles[0])
     for k, results, failed in finished(done):
-        yield sum(c.computed for _, c in results.values()), ("pile", (k, results, failed))
+        yield *since(), ("pile", (k, results, failed))
         hand.done(k)
-    yield 0, ("cycles", cycles[0])
+    hand.rest()  # nothing left here or at the dealer: peers may send their batches
+    yield *since(), ("cycles", cycles[0])
     stats = {k: v - getattr(before, k) for k, v in vars(cache.stats).items()}
-    yield 0, ("done", (coord.rounds, coord.waited, stats))
+    yield 0, 0.0, ("done", (coord.rounds, coord.waited, backend.assisted, stats))

@@ -143,12 +143,14 @@ class EvaluationWorker:
         self.cpu_s = 0.0  # this process's CPU time while evaluating (busy_s less the waits)
         self._known_settings: dict[bytes, object] = {}
         self.store = StateStore()  # the states this worker was sent lately, by content hash
+        self.peer_stores: dict[int, StateStore] = {}  # the same, sent by each peer worker
+        self.assists = 0  # work calls from peers (workers.backends.AssistedBackend)
 
-    def _states(self, payload: bytes, evicted: tuple, reset: bool) -> list:
-        """The batch's pile states (``workers.states``: those this worker holds came as
+    def _states(self, payload: bytes, evicted: tuple, reset: bool, store: StateStore) -> list:
+        """The batch's pile states (``workers.states``: those ``store`` holds came as
         their hashes)."""
         t0 = time.perf_counter()
-        states = self.store.unpack(payload, evicted, reset)
+        states = store.unpack(payload, evicted, reset)
         self.fetch_s += time.perf_counter() - t0
         return states
 
@@ -161,7 +163,7 @@ class EvaluationWorker:
         return known
 
     def work(self, payload: bytes, evicted: tuple, reset: bool, n_eval: int,
-             settings: bytes | None, block: bytes | None) -> tuple:
+             settings: bytes | None, block: bytes | None, peer: int | None = None) -> tuple:
         """One round's evaluation batch and expansion batch for this worker, in one call.
 
         The states are ``payload``, ``evicted`` and ``reset`` of
@@ -171,13 +173,20 @@ class EvaluationWorker:
         poses [K, 3] and actions [K, 4] side by side, one [K, 7] float64 array
         (``workers.backends``), answered with each child's patch
         (``evaluation.pack_patches``). Returns (rows, patches), ``None`` for a part not
-        asked for.
+        asked for. ``peer``: the worker that sent the call, when it is not the
+        coordinator (``workers.backends.AssistedBackend``); what each sender holds here is
+        its own (``workers.states``: the sender decides what its receiver holds).
         """
         self.idle_since = None
-        states = self._states(payload, evicted, reset)
+        if peer is None:
+            store = self.store
+        else:
+            store = self.peer_stores.setdefault(peer, StateStore())
+            self.assists += 1
+        states = self._states(payload, evicted, reset, store)
         rows = self._evaluate(states[:n_eval], settings) if settings is not None else None
         patches = self._expand(states[n_eval:], block) if block is not None else None
-        self.store.release(states)
+        store.release(states)
         del states
         self.calls += 1
         self.trims += _release_memory()
@@ -212,20 +221,21 @@ class EvaluationWorker:
         return fn(self.model, self.vturn, *args)
 
     def stream(self, fn, *args):
-        """``fn(model, vturn, *args)``, a generator of ``(rows, item)`` pairs, run here:
-        yields each ``item`` to the caller as it comes (a Ray streaming generator),
-        ``rows`` (predictions computed) counted into this worker's figures, its time
-        into ``busy_s`` and ``cpu_s`` (the engine's ``engine.shards.plan_piles``: whole
-        piles' searches, for minutes). No trim while it runs: its job graph frees and
+        """``fn(model, vturn, *args)``, a generator of ``(rows, waited_s, item)``, run
+        here: yields each ``item`` to the caller as it comes (a Ray streaming generator),
+        ``rows`` (predictions this process computed) counted into this worker's figures,
+        its time into ``busy_s`` (less ``waited_s``, spent waiting for peers) and
+        ``cpu_s`` (the engine's ``engine.shards.plan_piles``: whole piles' searches, for
+        minutes). No trim while it runs: its job graph frees and
         reuses its heap all along (the whole study's calls, trimmed past 1 GB free,
         trimmed 68 and 120 times), and a worker's peak is its high-water mark however
         often it trims; the idle trim follows the call."""
         self.idle_since = None
         t0, c0 = time.perf_counter(), time.process_time()
         try:
-            for rows, item in fn(self.model, self.vturn, *args):
+            for rows, waited_s, item in fn(self.model, self.vturn, *args):
                 self.rows += rows
-                self.busy_s += time.perf_counter() - t0
+                self.busy_s += time.perf_counter() - t0 - waited_s
                 self.cpu_s += time.process_time() - c0
                 yield item
                 t0, c0 = time.perf_counter(), time.process_time()
@@ -236,7 +246,8 @@ class EvaluationWorker:
     def info(self) -> dict:
         ctx = ray.get_runtime_context()
         return {"node_id": ctx.get_node_id(), "pid": os.getpid(), "core": self.core,
-                "calls": self.calls, "trims": self.trims, "rows": self.rows,
+                "calls": self.calls, "assists": self.assists, "trims": self.trims,
+                "rows": self.rows,
                 "busy_s": round(self.busy_s, 3), "cpu_s": round(self.cpu_s, 3),
                 "fetch_s": round(self.fetch_s, 3), "held": len(self.store.held),
                 "model": self.model.identity}

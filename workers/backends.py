@@ -64,6 +64,109 @@ class LocalBackend:
         pass
 
 
+class AssistedBackend(LocalBackend):
+    """Batches computed in this process, shared with idle peers when there are any.
+
+    A worker planning whole piles (``engine.shards.plan_piles``) computes its job graph's
+    batches itself; once its peers have finished theirs (``helpers()``: (index, actor
+    handle) of each, asked between rounds, ``workers.dealer.Hand.helpers``), each round's
+    batch pairs are dealt over this process and them: a peer's go first, as
+    ``EvaluationWorker.work`` calls (the protocol of :class:`RayBackend`, states by
+    reference), this process computes its own meanwhile and then gathers theirs. A peer
+    whose call fails (it died, or restarted and lost the states it held) is reported to
+    ``lost(index)`` and its batches are computed here. ``me``: this worker's index, what
+    its peers hold its states by.
+
+    Counters: ``rows``, the candidate rows computed in this process; ``assisted``, batch
+    pairs computed by peers; ``waited_s``, seconds spent waiting for them.
+    """
+
+    def __init__(self, model, vturn, *, state_key, helpers, lost, me: int):
+        super().__init__(model, vturn)
+        self.state_key, self._helpers, self._lost, self.me = state_key, helpers, lost, me
+        self.peers: list[tuple[int, object]] = []  # this round's helpers
+        self._packers: dict[int, object] = {}
+        self.rows = 0
+        self.assisted = 0
+        self.waited_s = 0.0
+
+    def __len__(self) -> int:
+        return 1 + len(self.peers)
+
+    def end_round(self) -> None:
+        """Between rounds: the peers the next round's batches are cut for."""
+        self.peers = self._helpers()
+
+    def evaluate(self, batches):
+        out = super().evaluate(batches)
+        self.rows += sum(len(r) for rows in out for r in rows)
+        return out
+
+    def submit(self, evals, expands):
+        if not self.peers:
+            return super().submit(evals, expands)
+        from wlplan.workers.states import StatePacker
+
+        n = max(len(evals), len(expands))
+        slots = 1 + len(self.peers)
+        mine = ([], [])
+        sent = []  # (k, peer index, call)
+        for k in range(n):
+            e = evals[k] if k < len(evals) else None
+            x = expands[k] if k < len(expands) else None
+            if k % slots == 0:
+                mine[0].append((k, e))
+                mine[1].append((k, x))
+                continue
+            i, actor = self.peers[k % slots - 1]
+            states = (list(e[0]) if e else []) + list(x[0] if x else [])
+            for h in states:
+                self.state_key(h)
+            block = np.column_stack([x[1], x[2]]).astype(np.float64).tobytes() if x else None
+            packer = self._packers.setdefault(i, StatePacker())
+            sent.append((k, i, actor.work.remote(
+                *packer.pack(states), len(e[0]) if e else 0,
+                _settings_bytes(e[1]) if e else None, block, self.me)))
+        rows = self.evaluate([e for _, e in mine[0] if e is not None])
+        kids = self.expand([x for _, x in mine[1] if x is not None])
+        it_rows, it_kids = iter(rows), iter(kids)
+        local = {k: (next(it_rows) if e is not None else None,
+                     next(it_kids) if x is not None else None)
+                 for (k, e), (_, x) in zip(mine[0], mine[1], strict=True)}
+        return evals, expands, local, sent
+
+    def gather(self, pending):
+        if len(pending) == 2:  # computed here alone (LocalBackend.submit)
+            yield from super().gather(pending)
+            return
+        import time
+
+        import ray
+
+        evals, expands, local, sent = pending
+        for k, (rows, kids) in local.items():
+            yield k, rows, kids
+        for k, i, call in sent:
+            e = evals[k] if k < len(evals) else None
+            x = expands[k] if k < len(expands) else None
+            t0 = time.perf_counter()
+            try:
+                rows, patches = ray.get(call)
+            except Exception:  # noqa: BLE001 - any failure of a peer: compute it here
+                self.waited_s += time.perf_counter() - t0
+                self._lost(i)
+                self.peers = [p for p in self.peers if p[0] != i]
+                yield (k, self.evaluate([e])[0] if e else None,
+                       self.expand([x])[0] if x else None)
+                continue
+            self.waited_s += time.perf_counter() - t0
+            self.assisted += 1
+            yield (k, None if rows is None else evaluation.unpack_rows(rows),
+                   None if patches is None else
+                   [evaluation.rebuild_child(h, patch) for h, patch in
+                    zip(x[0], evaluation.unpack_patches(patches), strict=True)])
+
+
 class RayBackend:
     """Batches sent to a :class:`workers.pool.WorkerPool`; states travel by reference.
 

@@ -440,7 +440,9 @@ class WorkerPool:
         by Ray, which runs its generator again (``_ACTOR_OPTIONS``), its first indices
         with it: the generator's first ``hand.restart()`` puts back what it had taken
         from the dealer and not reported done, so another actor, or itself, takes those
-        again; its items may then come twice.
+        again; its items may then come twice. Each hand also carries every actor's
+        handle, so a worker can send its batches to peers that have finished theirs
+        (``workers.backends.AssistedBackend``).
         """
         import ray
         from wlplan.workers.dealer import Dealer, Hand
@@ -453,7 +455,7 @@ class WorkerPool:
         # the workers (shutdown): a worker still asking a dead dealer would fail loudly.
         self._dealers.append(dealer)
         gens = {self.actors[i].stream.remote(
-            fn, ref, Hand(dealer, i, list(range(i, dealt, n))), *args): i
+            fn, ref, Hand(dealer, i, list(range(i, dealt, n)), self.actors), *args): i
             for i in range(n)}
         while gens:
             ready, _ = ray.wait(list(gens), num_returns=1)

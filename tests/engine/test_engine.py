@@ -134,13 +134,69 @@ def test_whole_piles_on_the_workers_equal_serial(tmp_path, serial, finished, ray
     assert computed == sum(r.predictions.computed for r in local.values())
     assert sum(w["rows"] for w in info) == computed
     assert all(0 < w["cpu_s"] <= w["busy_s"] * 1.05 + 0.05 for w in info)
-    assert [w["calls"] for w in info] == [1] * workers  # one call each, for all its piles
+    # one call each for all its piles, besides the batches it computed for a busy peer
+    assert [w["calls"] - w.get("assists", 0) for w in info] == [1] * workers
     assert summary["cache"]["writes"] > 0 and summary["rounds"] > 0
     again = run_job(parse_job(JOB), tmp_path, workers=workers, model=MODEL, progress=False,
                     schedule="piles", reuse=False)
     assert sum(r.predictions.computed for r in again.values()) == 0  # all from the store
     assert_same_plans(again, serial)
     assert json.loads((tmp_path / "job.json").read_text())["cache"]["hits_disk"] > 0
+
+
+def _same_cycles(got: dict, ref: dict) -> None:
+    assert set(got) == set(ref)
+    for label, rec in got.items():
+        assert len(rec.cycles) == len(ref[label].cycles)
+        for c, r in zip(rec.cycles, ref[label].cycles, strict=True):
+            assert c.dig_pose == r.dig_pose and list(c.a_load) == list(r.a_load)
+            assert c.q == r.q
+
+
+def test_a_worker_out_of_piles_computes_a_share_of_the_last_ones(tmp_path, ray_two_cpus):
+    """One deep search on one pile, three greedy ones on the others: the worker that plans
+    the three finishes first and then computes batches of the deep search's rounds
+    (workers.backends.AssistedBackend), with the plans and counts of one process."""
+    job = parse_job({"model": "oracle", "horizon": 3,
+                     "sweep": [{"piles": [0], "strategies": ["tree"], "depths": [3]},
+                               {"piles": [1, 2, 3], "strategies": ["greedy"]}]})
+    local = run_job(job, tmp_path / "local", workers=0, model=MODEL, progress=False)
+    records = run_job(job, tmp_path / "piles", workers=2, model=MODEL, progress=False,
+                      schedule="piles")
+    _same_cycles(records, local)
+    computed = sum(r.predictions.computed for r in records.values())
+    assert computed == sum(r.predictions.computed for r in local.values())
+    info = json.loads((tmp_path / "piles" / "job.json").read_text())["workers"]
+    assert sum(w["rows"] for w in info) == computed  # each prediction counted where computed
+    helper = max(info, key=lambda w: w.get("assists", 0))
+    assert helper.get("assists", 0) > 0 and helper["calls"] == 1 + helper["assists"]
+
+
+def test_assisted_backend_computes_a_failed_peers_share_itself(table, ray_two_cpus):
+    """A round's batch pairs dealt over this process and a peer give what this process
+    alone gives; a peer that is dead is reported lost and its share computed here."""
+    import ray
+    from wlplan.workers.actor import EvaluationWorker
+
+    settings = parse_job(JOB).searches[0].evaluation()
+    roots = [reference_pile(s) for s in (0, 3, 5, 6)]
+    evals = [([roots[0], roots[1]], settings), ([roots[2], roots[3]], settings)]
+    alone = backends.LocalBackend(MODEL, table)
+    want = [rows for _, rows, _ in alone.gather(alone.submit(evals, []))]
+    peer = EvaluationWorker.remote(MODEL, table, 1, False)
+    for dead in (False, True):
+        if dead:
+            ray.kill(peer, no_restart=True)
+        lost = []
+        b = backends.AssistedBackend(MODEL, table, state_key=state_hash,
+                                     helpers=lambda: [(1, peer)], lost=lost.append, me=0)
+        b.end_round()
+        assert len(b) == 2
+        got = dict((k, rows) for k, rows, _ in b.gather(b.submit(evals, [])))
+        assert [[r.tolist() for r in got[k]] for k in (0, 1)] == [
+            [r.tolist() for r in rows] for rows in want]
+        assert (lost, b.assisted) == (([1], 0) if dead else ([], 1))
+        assert b.rows == sum(len(r) for r in (want[0] if not dead else want[0] + want[1]))
 
 
 def test_a_worker_that_dies_planning_piles_costs_time_not_results(tmp_path, serial, table,
