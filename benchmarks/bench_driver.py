@@ -12,7 +12,8 @@ plots or saved piles) runs with ``--workers`` Ray workers in a fresh process, in
 results folder. Per run it prints the job graph's wall-clock; the CPU seconds spent
 during the job graph by the driver process (all its threads: the coordinator, the
 cache's writer, Ray's client), by the workers and by Ray's own processes, read from
-``/proc``; the state cache's size on disk; and a replay of the finished job through
+``/proc``; each worker's busy seconds (``job.json``: how evenly the job graph's end
+falls on them); the state cache's size on disk; and a replay of the finished job through
 that cache (``reuse=False``: every answer is read back, nothing is computed). On two
 cores the driver's CPU is taken from the workers (Ray runs them at nice 15), so it
 is the thin-coordinator figure of the engine-speed issue. Where the job's piles go
@@ -112,6 +113,7 @@ with tempfile.TemporaryDirectory() as tmp:
     recs = run_job(parse_job(spec["job"]), out, workers=spec["workers"], model=model,
                    progress=False, reuse=False)
     first = dict(seen)
+    busy = [w["busy_s"] for w in json.loads((out / "job.json").read_text())["workers"]]
     size = sum(f.stat().st_size for f in (out / "cache.zarr").rglob("*") if f.is_file())
     again = run_job(parse_job(spec["job"]), out, workers=spec["workers"], model=model,
                     progress=False, reuse=False)
@@ -119,7 +121,7 @@ plans = {}
 for label, r in recs.items():
     plans[label] = [[*c.dig_pose.rad(), *map(float, c.a_load)] for c in r.cycles]
 print(json.dumps({
-    "graph_s": first["graph_s"], "cpu_s": first["cpu_s"], "store_bytes": size,
+    "graph_s": first["graph_s"], "cpu_s": first["cpu_s"], "busy_s": busy, "store_bytes": size,
     "replay_s": seen["graph_s"], "replay_cpu_s": seen["cpu_s"],
     "computed": sum(r.predictions.computed for r in recs.values()),
     "replay_computed": sum(r.predictions.computed for r in again.values()),
@@ -183,7 +185,9 @@ def _line(who: str, r: dict) -> str:
     cpu = r["cpu_s"]
     return (f"    {who}: job graph {r['graph_s']:6.2f} s; CPU during it: driver "
             f"{cpu.get('driver', 0):5.2f} s, workers {cpu.get('workers', 0):5.2f} s, Ray "
-            f"{cpu.get('Ray', 0):4.2f} s; store {r['store_bytes'] / 2**20:6.1f} MB; replay "
+            f"{cpu.get('Ray', 0):4.2f} s; workers busy "
+            f"{' / '.join(f'{b:.1f}' for b in r.get('busy_s', []))} s; "
+            f"store {r['store_bytes'] / 2**20:6.1f} MB; replay "
             f"{r['replay_s']:5.2f} s (driver CPU {r['replay_cpu_s'].get('driver', 0):.2f} s)")
 
 

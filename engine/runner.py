@@ -56,6 +56,9 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
                          "(each worker takes one; use --address for a cluster)")
     check_job_outputs(out, [s.label for s in job.searches], own_cache=cache_path is None)
     schedule_for(schedule, n_piles=len(piles), workers=1, local=address is None)  # checked
+    if schedule == "piles" and workers == 0:
+        raise InputError("--schedule piles hands whole piles to Ray workers, and --workers 0 "
+                         "has none: the job would run in this process (drop one of the two)")
     if address is not None and workers != 0:
         from wlplan.workers.pool import check_reachable
 

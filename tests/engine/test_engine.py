@@ -227,7 +227,7 @@ def test_a_worker_that_dies_planning_piles_costs_time_not_results(tmp_path, seri
         assert [c.pose.tolist() for c in result.cycles] == [c.pose.tolist() for c in ref.cycles]
 
 
-def test_schedule_and_window():
+def test_schedule_and_window(tmp_path):
     from wlplan.engine.shards import schedule_for, window_for
     from wlplan.models.errors import InputError
 
@@ -243,6 +243,10 @@ def test_schedule_and_window():
         schedule_for("piles", n_piles=20, workers=2, local=False)
     with pytest.raises(InputError, match="--schedule"):
         schedule_for("tiles", n_piles=20, workers=2, local=True)
+    with pytest.raises(InputError, match="--workers 0 has none"):  # before anything is written
+        run_job(parse_job(JOB), tmp_path / "out", workers=0, model=MODEL, progress=False,
+                schedule="piles")
+    assert not (tmp_path / "out").exists()
 
 
 def test_plans_executed_and_drawn_on_the_workers_are_the_drivers(tmp_path, ray_two_cpus):
