@@ -185,9 +185,10 @@ def _line(who: str, r: dict) -> str:
     cpu = r["cpu_s"]
     return (f"    {who}: job graph {r['graph_s']:6.2f} s; CPU during it: driver "
             f"{cpu.get('driver', 0):5.2f} s, workers {cpu.get('workers', 0):5.2f} s, Ray "
-            f"{cpu.get('Ray', 0):4.2f} s; workers busy "
-            f"{' / '.join(f'{b:.1f}' for b in r.get('busy_s', []))} s; "
-            f"store {r['store_bytes'] / 2**20:6.1f} MB; replay "
+            f"{cpu.get('Ray', 0):4.2f} s; "
+            + (f"workers busy {' / '.join(f'{b:.1f}' for b in r['busy_s'])} s; "
+               if r.get("busy_s") else "")
+            + f"store {r['store_bytes'] / 2**20:6.1f} MB; replay "
             f"{r['replay_s']:5.2f} s (driver CPU {r['replay_cpu_s'].get('driver', 0):.2f} s)")
 
 

@@ -10,9 +10,11 @@
     × the workers) against the in-process figure of one search (pile 3, d = 4,
     as bench_floor.py times it) in the same run, and 1 → 2 workers' speed-up of
     the job graph, each beside the engine-speed issue's goal (printed, not
-    enforced: ≤ ×1.25, ≥ ×1.7). ``--repeat K`` runs (b) K times, 1 and 2 workers
-    alternating, and reports each pair's speed-up and the medians: this machine's
-    speed moves by more than these ratios' margins within minutes.
+    enforced: ≤ ×1.25, ≥ ×1.7), beside the bound the workers' own CPU sets on the
+    latter (2 × one worker's CPU seconds / two workers', for the same predictions:
+    what two cores give with both busy all along). ``--repeat K`` runs (b) K times,
+    1 and 2 workers alternating, and reports each pair's speed-up and the medians:
+    this machine's speed moves by more than these ratios' margins within minutes.
 Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
@@ -258,7 +260,7 @@ def main(argv=None) -> int:
         job_b = {"model": args.model, "horizon": horizon,
                  "sweep": [{"piles": piles, "strategies": ["tree"], "depths": depths}]}
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
-        plans_b, graphs = {}, {1: [], 2: []}
+        plans_b, graphs, cpus = {}, {1: [], 2: []}, {1: [], 2: []}
         for k, workers in ((k, w) for k in range(args.repeat) for w in (1, 2)):
             r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}-{k}",
                         own_ray=not args.quick)
@@ -266,6 +268,7 @@ def main(argv=None) -> int:
                 wrong.append(f"(b) {workers} worker(s): run {k + 1} planned unlike run 1")
             plans_b.setdefault(workers, r["plans"])
             graphs[workers].append(r["graph"])
+            cpus[workers].append(r["cpu_all"])
             core_ms.setdefault(workers, []).append(
                 (r["busy_all"] / max(r["computed"], 1) * 1e3,
                  r["graph"] * workers / max(r["computed"], 1) * 1e3))
@@ -303,6 +306,15 @@ def main(argv=None) -> int:
                 if args.repeat > 1 else "")
         print(f"    1 -> 2 workers: job graph x{statistics.median(ratios):.2f}{each} "
               "(goal >= x1.7)")
+        # The same predictions' CPU with two workers against one: with both busy all along,
+        # two cores give at most 2 x one's CPU / two's (the rest is idle and Ray's time).
+        bound = [2 * one / two for one, two in zip(cpus[1], cpus[2], strict=True)]
+        print("    the workers' CPU for the same predictions, 1 / 2 workers: "
+              + ", ".join(f"{one:.1f} / {two:.1f} s" for one, two in
+                          zip(cpus[1], cpus[2], strict=True))
+              + f": with both busy, 2 cores give at most x{statistics.median(bound):.2f}"
+              + (" (each pair: " + ", ".join(f"x{b:.2f}" for b in bound) + ")"
+                 if args.repeat > 1 else ""))
         if not _same_plans(plans_b[1], plans_b[2]):
             wrong.append("(b): 1 and 2 workers planned differently")
     if serial_plan is None:

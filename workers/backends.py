@@ -123,7 +123,10 @@ class AssistedBackend(LocalBackend):
             for h in states:
                 self.state_key(h)
             block = np.column_stack([x[1], x[2]]).astype(np.float64).tobytes() if x else None
-            packer = self._packers.setdefault(i, StatePacker())
+            packer = self._packers.get(i)
+            if packer is None:  # the peer first drops what an earlier run of this
+                packer = self._packers[i] = StatePacker()  # worker had it hold
+                packer.reset()
             sent.append((k, i, actor.work.remote(
                 *packer.pack(states), len(e[0]) if e else 0,
                 _settings_bytes(e[1]) if e else None, block, self.me)))

@@ -30,6 +30,7 @@ def test_engine_benchmark():
     assert r.returncode == 0, r.stderr
     assert "serial evaluator" in r.stdout and "peak memory" in r.stdout
     assert "each run's pair" in r.stdout and "the coordinator" in r.stdout
+    assert "with both busy, 2 cores give at most" in r.stdout
     # the script compares the engine's plans with the serial plan and exits 1 if they differ
     assert "check: every engine plan equals the serial plan" in r.stdout
 
