@@ -18,7 +18,8 @@
 Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
-(Ray's raylet, GCS, object store and workers), sampled once a second. PSS splits
+(Ray's raylet, GCS, object store and workers), read whenever their RSS (checked each
+second) has grown by 2 % since the last read (``_PeakMemory``). PSS splits
 shared pages between the processes that map them (a sum of per-process RSS would count
 the object store and torch's libraries once per process). ``--quick`` shrinks both to a
 smoke test (N = 2, two piles, (a) with 2 workers only, one Ray for all configurations) so
@@ -119,12 +120,32 @@ def _pss_mb(pids) -> dict[str, float]:
     return out
 
 
+def _rss_mb(pids) -> float:
+    """Resident set size summed over ``pids``, MB, from ``statm`` (the kernel's counters:
+    no page-table walk); shared pages count once per process mapping them."""
+    total = 0
+    for pid in pids:
+        try:
+            total += int(Path(f"/proc/{pid}/statm").read_text().split()[1])
+        except (OSError, IndexError, ValueError):
+            pass
+    return total * _PAGE / 2**20
+
+
+_PAGE = os.sysconf("SC_PAGE_SIZE") if hasattr(os, "sysconf") else 4096
+
+
 class _PeakMemory(threading.Thread):
-    """Samples the PSS of this process tree once a second; ``peak`` is the largest sum
-    seen and ``at_peak`` its split by process name. Reading a large process's
-    ``smaps_rollup`` walks its page tables, so the sampler costs CPU in this process,
-    which ``job.json``'s ``driver_cpu_s`` counts: ``cpu_s`` is the sampler's own, for
-    the coordinator's figure to leave out."""
+    """The peak PSS of this process tree; ``peak`` is the largest sum seen and
+    ``at_peak`` its split by process name.
+
+    Reading a large process's ``smaps_rollup`` walks its page tables (~0.1 s a sample
+    of the tree, on the workers' cores, holding each worker's memory map lock while it
+    reads), so the tree's RSS, which the kernel keeps as counters, is read each second
+    and the PSS only when that RSS has grown by 2 % since the last PSS read: the PSS
+    peak comes with an RSS high. The tree is listed again every 5 s. ``cpu_s`` is the
+    sampler's own CPU, which ``job.json``'s ``driver_cpu_s`` counts, for the
+    coordinator's figure to leave out."""
 
     def __init__(self):
         super().__init__(daemon=True)
@@ -132,12 +153,18 @@ class _PeakMemory(threading.Thread):
         self.cpu_s = 0.0
 
     def run(self):
+        pids, listed, read_at = [], float("-inf"), 0.0
         while True:
             t0 = time.thread_time()
-            sample = _pss_mb(_descendants(os.getpid()))
+            if time.monotonic() - listed >= 5.0:
+                pids, listed = _descendants(os.getpid()), time.monotonic()
+            rss = _rss_mb(pids)
+            if rss > read_at * 1.02:
+                read_at = rss
+                sample = _pss_mb(pids)
+                if sum(sample.values()) > self.peak:
+                    self.peak, self.at_peak = sum(sample.values()), sample
             self.cpu_s += time.thread_time() - t0
-            if sum(sample.values()) > self.peak:
-                self.peak, self.at_peak = sum(sample.values()), sample
             if self._done.wait(1.0):
                 break
 
