@@ -90,7 +90,6 @@ class Shards:
     every_s: float = 0.5  # how often a worker reports its cycles
     rounds: int = 0
     waited: int = 0
-    assisted: int = 0  # batch pairs a worker computed for another's piles
     failed: dict = field(default_factory=dict)
 
     def run(self, specs: list, piles: dict, on_cycles) -> dict[str, tuple]:
@@ -120,10 +119,9 @@ class Shards:
                     done.update(results)
                     self.failed.update(failed)
             else:
-                rounds, waited, assisted, stats = value
+                rounds, waited, stats = value
                 self.rounds += rounds
                 self.waited += waited
-                self.assisted += assisted
                 for name, n in stats.items():
                     setattr(self.cache.stats, name, getattr(self.cache.stats, name) + n)
         return done
@@ -148,7 +146,7 @@ def plan_piles(model, vturn, items: list, hand, cache_path: str | None, every_s:
     and ``waited_s`` the seconds it waited for peers, since the last item; ``item``
     ``("cycles", n)``, n cycles planned so far (at most every ``every_s`` seconds);
     ``("pile", (index, results, failed))`` when a pile's searches have all finished;
-    and last ``("done", (rounds, waited, assisted, cache counts))``. The worker keeps
+    and last ``("done", (rounds, waited, cache counts))``. The worker keeps
     its view of the store from job graph to job graph (opening one reads its whole
     index).
     """
@@ -222,4 +220,4 @@ def plan_piles(model, vturn, items: list, hand, cache_path: str | None, every_s:
     hand.rest()  # nothing left here or at the dealer: peers may send their batches
     yield *since(), ("cycles", cycles[0])
     stats = {k: v - getattr(before, k) for k, v in vars(cache.stats).items()}
-    yield 0, 0.0, ("done", (coord.rounds, coord.waited, backend.assisted, stats))
+    yield 0, 0.0, ("done", (coord.rounds, coord.waited, stats))

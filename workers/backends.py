@@ -25,6 +25,37 @@ def _settings_bytes(settings: Settings) -> bytes:
     return pickle.dumps(settings)
 
 
+def _pairs(evals: list, expands: list) -> list[tuple]:
+    """A round's k-th evaluation batch and k-th expansion batch side by side, ``None``
+    where a kind has fewer batches: one ``EvaluationWorker.work`` call each."""
+    n = max(len(evals), len(expands))
+    return [(evals[k] if k < len(evals) else None, expands[k] if k < len(expands) else None)
+            for k in range(n)]
+
+
+def _work_args(e, x, state_key) -> tuple[list, tuple]:
+    """(states, the other arguments of ``EvaluationWorker.work``) for a call of
+    evaluation batch ``e`` and expansion batch ``x`` (either None); ``state_key`` names
+    each state by its content, what its receiver holds it by."""
+    states = (list(e[0]) if e else []) + list(x[0] if x else [])
+    for h in states:
+        state_key(h)  # remembered on the state
+    # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
+    # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
+    block = np.column_stack([x[1], x[2]]).astype(np.float64).tobytes() if x else None
+    return states, (len(e[0]) if e else 0, _settings_bytes(e[1]) if e else None, block)
+
+
+def _answers(x, rows, patches) -> tuple:
+    """A ``work`` call's answer as (candidate rows per state, children), ``None`` where
+    the call held no such batch: workers send back only the changed box of each child
+    and its digests (``evaluation.diff_patch``), rebuilt on ``x``'s parents here."""
+    return (None if rows is None else evaluation.unpack_rows(rows),
+            None if patches is None else
+            [evaluation.rebuild_child(h, patch) for h, patch in
+             zip(x[0], evaluation.unpack_patches(patches), strict=True)])
+
+
 class LocalBackend:
     """Batches computed in this process (no Ray): for tests and one-core runs.
 
@@ -107,36 +138,22 @@ class AssistedBackend(LocalBackend):
             return super().submit(evals, expands)
         from wlplan.workers.states import StatePacker
 
-        n = max(len(evals), len(expands))
+        pairs = _pairs(evals, expands)
         slots = 1 + len(self.peers)
-        mine = ([], [])
         sent = []  # (k, peer index, call)
-        for k in range(n):
-            e = evals[k] if k < len(evals) else None
-            x = expands[k] if k < len(expands) else None
+        for k, (e, x) in enumerate(pairs):
             if k % slots == 0:
-                mine[0].append((k, e))
-                mine[1].append((k, x))
-                continue
+                continue  # computed here, below
             i, actor = self.peers[k % slots - 1]
-            states = (list(e[0]) if e else []) + list(x[0] if x else [])
-            for h in states:
-                self.state_key(h)
-            block = np.column_stack([x[1], x[2]]).astype(np.float64).tobytes() if x else None
+            states, args = _work_args(e, x, self.state_key)
             packer = self._packers.get(i)
             if packer is None:  # the peer first drops what an earlier run of this
                 packer = self._packers[i] = StatePacker()  # worker had it hold
                 packer.reset()
-            sent.append((k, i, actor.work.remote(
-                *packer.pack(states), len(e[0]) if e else 0,
-                _settings_bytes(e[1]) if e else None, block, self.me)))
-        rows = self.evaluate([e for _, e in mine[0] if e is not None])
-        kids = self.expand([x for _, x in mine[1] if x is not None])
-        it_rows, it_kids = iter(rows), iter(kids)
-        local = {k: (next(it_rows) if e is not None else None,
-                     next(it_kids) if x is not None else None)
-                 for (k, e), (_, x) in zip(mine[0], mine[1], strict=True)}
-        return evals, expands, local, sent
+            sent.append((k, i, actor.work.remote(*packer.pack(states), *args, self.me)))
+        local = {k: (self.evaluate([e])[0] if e else None, self.expand([x])[0] if x else None)
+                 for k, (e, x) in enumerate(pairs) if k % slots == 0}
+        return pairs, local, sent
 
     def gather(self, pending):
         if len(pending) == 2:  # computed here alone (LocalBackend.submit)
@@ -146,28 +163,23 @@ class AssistedBackend(LocalBackend):
 
         import ray
 
-        evals, expands, local, sent = pending
+        pairs, local, sent = pending
         for k, (rows, kids) in local.items():
             yield k, rows, kids
         for k, i, call in sent:
-            e = evals[k] if k < len(evals) else None
-            x = expands[k] if k < len(expands) else None
+            e, x = pairs[k]
             t0 = time.perf_counter()
             try:
-                rows, patches = ray.get(call)
+                answer = ray.get(call)
             except Exception:  # noqa: BLE001 - any failure of a peer: compute it here
                 self.waited_s += time.perf_counter() - t0
                 self._lost(i)
                 self.peers = [p for p in self.peers if p[0] != i]
-                yield (k, self.evaluate([e])[0] if e else None,
-                       self.expand([x])[0] if x else None)
+                yield k, self.evaluate([e])[0] if e else None, self.expand([x])[0] if x else None
                 continue
             self.waited_s += time.perf_counter() - t0
             self.assisted += 1
-            yield (k, None if rows is None else evaluation.unpack_rows(rows),
-                   None if patches is None else
-                   [evaluation.rebuild_child(h, patch) for h, patch in
-                    zip(x[0], evaluation.unpack_patches(patches), strict=True)])
+            yield (k, *_answers(x, *answer))
 
 
 class RayBackend:
@@ -194,36 +206,22 @@ class RayBackend:
     def submit(self, evals: list[tuple[list, Settings]],
                expands: list[tuple[list, np.ndarray, np.ndarray]]):
         """Sends the batches, paired into calls; returns what :meth:`gather` takes."""
-        n = max(len(evals), len(expands))
-        pairs = [(evals[i] if i < len(evals) else None, expands[i] if i < len(expands) else None)
-                 for i in range(n)]
         self.pool.settle()
         futs = []
-        for e, x in pairs:
-            states = (list(e[0]) if e else []) + list(x[0] if x else [])
-            for h in states:
-                self.state_key(h)  # remembered on the state: what the worker holds it by
-            # poses [K, 3] and actions [K, 4] as one [K, 7] float64 block of bytes: in-band,
-            # where two arrays would be two of Ray's out-of-band buffers (~0.2 ms a call each)
-            block = np.column_stack([x[1], x[2]]).astype(np.float64).tobytes() if x else None
-            futs.append(self.pool.submit(
-                "work", len(e[0]) if e else 0, _settings_bytes(e[1]) if e else None, block,
-                states=states, cost=len(states), settle=False))
-        return evals, expands, futs
+        for e, x in _pairs(evals, expands):
+            states, args = _work_args(e, x, self.state_key)
+            futs.append(self.pool.submit("work", *args, states=states, cost=len(states),
+                                         settle=False))
+        return expands, futs
 
     def gather(self, pending):
         """``(k, rows, children)`` per call, as each lands: the k-th evaluation batch's
         candidate rows per state and the k-th expansion batch's children, ``None`` where
         the call held no such batch. The coordinator stores a call's answers while the
         workers finish the round's others."""
-        evals, expands, futs = pending
-        for k, (rows, patches) in self.pool.as_completed(futs):
-            # Workers send back only the changed box of each child and its digests
-            # (workers.evaluation.diff_patch, digests).
-            yield (k, None if rows is None else evaluation.unpack_rows(rows),
-                   None if patches is None else
-                   [evaluation.rebuild_child(h, patch) for h, patch in
-                    zip(expands[k][0], evaluation.unpack_patches(patches), strict=True)])
+        expands, futs = pending
+        for k, answer in self.pool.as_completed(futs):
+            yield (k, *_answers(expands[k] if k < len(expands) else None, *answer))
 
     def end_round(self) -> None:
         self.pool.end_round()

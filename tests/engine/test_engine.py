@@ -149,8 +149,10 @@ def _same_cycles(got: dict, ref: dict) -> None:
     for label, rec in got.items():
         assert len(rec.cycles) == len(ref[label].cycles)
         for c, r in zip(rec.cycles, ref[label].cycles, strict=True):
-            assert c.dig_pose == r.dig_pose and list(c.a_load) == list(r.a_load)
-            assert c.q == r.q
+            # batches cut otherwise than in one process: float32 rounding, not decisions
+            assert np.allclose(c.dig_pose.rad(), r.dig_pose.rad(), atol=1e-9, rtol=0)
+            assert np.allclose(c.a_load, r.a_load, atol=1e-5, rtol=0)
+            assert c.q == pytest.approx(r.q, rel=1e-6)
 
 
 def test_a_worker_out_of_piles_computes_a_share_of_the_last_ones(tmp_path, ray_two_cpus):
@@ -169,7 +171,7 @@ def test_a_worker_out_of_piles_computes_a_share_of_the_last_ones(tmp_path, ray_t
     info = json.loads((tmp_path / "piles" / "job.json").read_text())["workers"]
     assert sum(w["rows"] for w in info) == computed  # each prediction counted where computed
     helper = max(info, key=lambda w: w.get("assists", 0))
-    assert helper.get("assists", 0) > 0 and helper["calls"] == 1 + helper["assists"]
+    assert helper.get("assists", 0) > 0 and helper["calls"] == 1 + helper["assists"], info
 
 
 def test_assisted_backend_computes_a_failed_peers_share_itself(table, ray_two_cpus):
