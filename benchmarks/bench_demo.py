@@ -7,12 +7,14 @@
 Runs the README's first command as users run it (a subprocess, into an empty
 folder, so nothing is reused) and prints where its end to end went: Python start-up
 and imports (until ``run_job`` starts), validating and loading (piles, world
-model, V-turn table), starting Ray, until every worker is ready, the job graph,
-replaying the plans in the simulator, drawing the plots, writing the results, the
-rest of ``run_job`` (job.json) and what follows it (shutting Ray down, printing
-the table, the interpreter's exit). ``--baseline REV`` runs REV's demo the same
-way (a temporary ``git worktree``), alternating ``--repeat`` times; the best of each
-side is compared. The parts in between come
+model, V-turn table), with ``--workers K`` starting Ray and until every worker is
+ready, the job graph, replaying the plans in the simulator and drawing the plots
+after it, writing the results, the rest of ``run_job`` (job.json) and what follows
+it (shutting Ray down, printing the table, the interpreter's exit), and beside it
+Ray's own floor (its start, bare actors, its shutdown) in a process of its own.
+``--baseline REV`` runs REV's demo the same way (a temporary ``git worktree``),
+alternating ``--repeat`` times; the best of each side is compared. The parts in
+between come
 from the run's ``job.json`` (``phases``, ``engine.runner``). The
 check (exit 1 if it fails): every search of the demo finished with its
 results.json and plots, and the parts add up to no more than the end to end. The
@@ -65,7 +67,9 @@ def demo_once(args, *, pythonpath: str | None = None) -> dict | None:
         written = all((out / label / name).is_file()
                       for label in job.searches for name in ("results.json", *PLOT_FILES))
     parts = {"Python start-up and imports": written_at - job.total_wall_clock_s - t0}
-    where = "on the workers" if job.workers else "in the driver"
+    where = ("on the workers" if job.workers else
+             "in the driver" if not job.finished_aside else
+             f"after the job graph (the aside did {job.finished_aside} of 4)")
     names = {"prepare_s": "piles, world model, V-turn table", "ray_start_s": "Ray start",
              "workers_ready_s": "workers ready", "job_graph_s": "job graph",
              "execution_s": f"execution (simulator), {where}", "plots_s": f"plots, {where}",
@@ -75,7 +79,7 @@ def demo_once(args, *, pythonpath: str | None = None) -> dict | None:
     parts["Ray's shutdown, the table, exit"] = t1 - written_at
     ok = written and len(job.searches) == 4 and parts["the rest of run_job (job.json)"] >= 0
     return {"end_to_end": end_to_end, "graph": job.wall_clock_s, "parts": parts, "ok": ok,
-            "workers": len(job.workers)}
+            "workers": len(job.workers), "aside": job.finished_aside}
 
 
 RAY_FLOOR = """
@@ -125,8 +129,8 @@ def main(argv=None) -> int:
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
         for _ in range(args.repeat):
             mine.append(demo_once(args))
-            if mine[-1] is not None and mine[-1]["workers"]:
-                floors.append(ray_floor(mine[-1]["workers"]))
+            if mine[-1] is not None:  # what Ray alone costs, beside a demo run without it
+                floors.append(ray_floor(mine[-1]["workers"] or min(os.cpu_count() or 1, 2)))
             if base_path:
                 base.append(demo_once(args, pythonpath=base_path))
                 if base[-1] is not None:
@@ -145,7 +149,8 @@ def main(argv=None) -> int:
     if floors:
         f = min(floors, key=lambda f: sum(f.values()))
         total = sum(f.values())
-        print(f"Ray's own floor, {r['workers']} bare actor(s) (best of {len(floors)}): start "
+        print(f"Ray's own floor, {r['workers'] or min(os.cpu_count() or 1, 2)} bare actor(s) "
+              f"(best of {len(floors)}): start "
               f"{f['start']:.2f} s, actors importing the workers' code {f['actors']:.2f} s, "
               f"shutdown {f['shutdown']:.2f} s: {total:.2f} s = x{total / r['graph']:.2f} "
               "of the job graph")

@@ -6,11 +6,20 @@ draw one search after another on one core. So :func:`finish` is one function of
 (``workers.pool.WorkerPool.call_each``), a search per worker side by side, or runs
 here when the job has no workers. Its answer holds everything the driver writes; the
 driver writes it, since a cluster's workers do not see its results folder.
+
+A job graph run in this process leaves the machine's other cores idle. An
+:class:`Aside` is a process started beside it that finishes each search as soon as
+the job graph has planned it, while the job graph goes on with the others.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import signal
+import threading
 import time
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, replace
 
 from wlplan.engine.execute import replay
@@ -55,3 +64,112 @@ def shipped(plan):
     """``plan`` without its predicted piles (which :func:`finish` does not read), for the
     trip to a worker."""
     return replace(plan, states=[])
+
+
+class Aside:
+    """One process beside a job graph planned in this process, that runs :func:`finish`
+    for each search as soon as the job graph has planned it (:meth:`send`), one at a
+    time, in the order sent.
+
+    Made when the run starts, so that the process's own start (an interpreter importing
+    the simulator and matplotlib, about 2 CPU-s) overlaps the run's loading on another
+    core. Once the job graph ends, this process takes back the searches the aside has
+    not started on, latest first (:meth:`take_unstarted`), and computes them itself
+    while the aside works through the earliest; :meth:`take` returns a sent search's
+    Finished, the aside's answer or, where its process has died, :func:`finish` run
+    here, so nothing is lost. The answers are those this process would compute: the
+    same function on the same arguments (PNG bytes included; tested).
+    """
+
+    def __init__(self):
+        # spawn, not fork: this process may already hold torch's and Zarr's threads
+        self._pool = ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=_start_aside)
+        self._lock = threading.Lock()
+        self._queued: list[str] = []  # sent, not yet handed to the process, oldest first
+        self._args: dict[str, tuple] = {}  # label -> finish's arguments
+        self._futures: dict[str, Future] = {}  # label -> handed to the process
+        self._busy = self._pool.submit(_ready)  # the process starts now, not at a search
+        self._busy.add_done_callback(self._next)
+        self.answered = 0  # searches finished by the process (the rest: here)
+
+    def __contains__(self, label: str) -> bool:
+        return label in self._args
+
+    @property
+    def queued(self) -> tuple[str, ...]:
+        """The labels sent that the process has not started on, oldest first."""
+        with self._lock:
+            return tuple(self._queued)
+
+    def send(self, label: str, vturn, call: tuple) -> None:
+        """Queue :func:`finish` for search ``label``; ``call``: its arguments after the
+        world model and the V-turn table (it reads the table, not the model)."""
+        with self._lock:
+            self._args[label] = (vturn, *call)
+            self._queued.append(label)
+            idle = self._busy is None or self._busy.done()
+        if idle:
+            self._next()
+
+    def _next(self, _done=None) -> None:
+        # hands the process the oldest queued search once it is free (a done callback)
+        with self._lock:
+            if (self._busy is not None and not self._busy.done()) or not self._queued:
+                return
+            label = self._queued.pop(0)
+            try:
+                self._busy = self._pool.submit(finish, None, *self._args[label])
+            except (BrokenProcessPool, RuntimeError):  # gone: take() computes it here
+                self._busy = None
+                return
+            self._futures[label] = self._busy
+        self._busy.add_done_callback(self._next)
+
+    def take_unstarted(self) -> tuple[str, Finished] | None:
+        """The latest sent search the process has not started on, computed here, with its
+        label; None when there is none."""
+        with self._lock:
+            if not self._queued:
+                return None
+            label = self._queued.pop()
+        return label, finish(None, *self._args.pop(label))
+
+    def take(self, label: str) -> Finished:
+        """The Finished of a search given to :meth:`send` (waiting for the process if it
+        is on it). A failure inside :func:`finish` is raised here, as it would be
+        without the aside."""
+        with self._lock:  # queued: computed here; handed over: the process's answer
+            if label in self._queued:
+                self._queued.remove(label)
+            future = self._futures.pop(label, None)
+        args = self._args.pop(label)
+        if future is not None:
+            try:
+                fin = future.result()
+            except BrokenProcessPool:
+                pass
+            else:
+                self.answered += 1
+                return fin
+        return finish(None, *args)
+
+    def close(self) -> None:
+        """Stop the process (what it has not started is dropped); returns once it is gone."""
+        with self._lock:
+            self._queued.clear()
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _start_aside() -> None:
+    # Ctrl-C reaches the whole process group: the run in the parent handles it (and
+    # closes this process), so the aside does not print a traceback of its own
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot  # noqa: F401 - what draw_search_plots imports on first use
+
+
+def _ready() -> bool:
+    return True

@@ -323,3 +323,6 @@ class JobSummary(_Record):
     # Where the end to end went, seconds (engine.runner.PHASES): start-up, Ray, workers,
     # job graph, execution, plots, writes
     phases: dict[str, float] = option(default_factory=dict, omit=True)
+    # searches executed and drawn by the aside process beside an in-process job graph
+    # (engine.finish.Aside); the rest of a run without Ray workers, in this process
+    finished_aside: int = option(default=0, omit=True)

@@ -14,7 +14,7 @@ from pathlib import Path
 from wlplan.engine import summary
 from wlplan.engine.cache import StateCache, state_hash
 from wlplan.engine.coordinator import Coordinator
-from wlplan.engine.finish import finish, shipped
+from wlplan.engine.finish import Aside, finish, shipped
 from wlplan.engine.job import Job, job_file_text
 from wlplan.engine.loaders import load_model, model_handle, vturn_table_for
 from wlplan.engine.records import SearchRecord, search_record
@@ -28,7 +28,8 @@ from wlplan.workers.backends import LocalBackend, RayBackend
 
 def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | None = None,
             cache_path: Path | None = None, progress: bool = True, model=None,
-            reuse: bool = True, schedule: str = "auto") -> dict[str, SearchRecord]:
+            reuse: bool = True, schedule: str = "auto",
+            aside: bool = False) -> dict[str, SearchRecord]:
     """Run every search of ``job``; returns {label: result record}. Nothing is written
     before every pile, receiver and region has been checked.
 
@@ -40,6 +41,11 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     ``schedule`` (``engine.shards.schedule_for``): ``piles`` hands each Ray worker whole
     piles to plan, ``rounds`` has this process dispatch every round's batches to all of
     them, ``auto`` picks.
+
+    ``aside`` (with ``workers=0``): a second process (``engine.finish.Aside``), started
+    before the world model is loaded, executes and draws each search as soon as the job
+    graph in this process has planned it. Same results; it uses a core the job graph
+    leaves idle. Without it, ``workers=0`` runs everything in this process.
     """
     t_start = time.perf_counter()
     out = Path(out)
@@ -59,11 +65,27 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     if schedule == "piles" and workers == 0:
         raise InputError("--schedule piles hands whole piles to Ray workers, and --workers 0 "
                          "has none: the job would run in this process (drop one of the two)")
+    if aside and workers != 0:
+        raise InputError("an aside process finishes searches planned in this process "
+                         "(workers=0); Ray workers finish their own")
     if address is not None and workers != 0:
         from wlplan.workers.pool import check_reachable
 
         # before the V-turn table, which a non-default receiver builds into OUT/
         check_reachable(address)
+    # everything below until the job graph is loading: the aside's start overlaps it
+    side = Aside() if aside else None
+    try:
+        return _run_checked(job, out, piles, workers, address, cache_path, progress, model,
+                            reuse, schedule, side, t_start)
+    finally:
+        if side is not None:
+            side.close()
+
+
+def _run_checked(job, out, piles, workers, address, cache_path, progress, model, reuse,
+                 schedule, side, t_start) -> dict[str, SearchRecord]:
+    """run_job once its input is checked (and the aside, if any, started)."""
     if model is None:  # Ray workers load the shipped networks themselves
         model = load_model(job.model) if workers == 0 else model_handle(job.model)
     vturn = vturn_table_for(job.searches[0], out / "vturn_cache", progress=progress)
@@ -94,7 +116,7 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     write_text(out / "job.toml", job_file_text(job))  # the folder alone reruns the job
     cache = cache if cache is not None else StateCache(out / "cache.zarr")
     run = _JobRun(job, out, piles, model, vturn, keys, reused, t_start, phases, schedule,
-                  address is None)
+                  address is None, side)
     try:
         return run.drive(backend, pool, cache, progress=progress)
     finally:
@@ -124,6 +146,7 @@ class _JobRun:
     phases: dict[str, float]  # seconds per part of the run (PHASES), filled as it goes
     schedule: str  # "auto", "piles" or "rounds" (engine.shards.schedule_for)
     local: bool  # the workers share this machine (the embedded Ray)
+    aside: Aside | None = None  # finishes searches beside the job graph (workers=0 only)
 
     def drive(self, backend, pool, cache, *, progress: bool) -> dict[str, SearchRecord]:
         """Every search not reused, as one job graph; then each executed and written."""
@@ -147,7 +170,7 @@ class _JobRun:
                 else:
                     gens = {s.label: search_of(s, self.piles[s.pile], self.vturn,
                                                lambda n: bar.update(1)) for s in todo}
-                    done = coord.run(gens) if gens else {}
+                    done = self._plan(coord, gens, todo) if gens else {}
             wall, driver_cpu = time.perf_counter() - t0, time.process_time() - cpu0
             self.phases["job_graph_s"] = wall
             planned = [s for s in todo if s.label not in coord.failed]
@@ -168,7 +191,8 @@ class _JobRun:
                                reused=len(reused), coord=coord, cache=cache,
                                workers=[] if pool is None else pool.info(), wall_s=wall,
                                t_start=self.t_start, phases=self._phases(),
-                               driver_cpu_s=driver_cpu)
+                               driver_cpu_s=driver_cpu,
+                               finished_aside=0 if self.aside is None else self.aside.answered)
         if coord.failed:
             first, why = next(iter(coord.failed.items()))
             raise InputError(f"{len(coord.failed)} of {len(job.searches)} search(es) stopped, "
@@ -176,6 +200,38 @@ class _JobRun:
                              f"finished and their results are in {self.out}; a rerun of the "
                              "corrected job reuses them")
         return records
+
+    def _plan(self, coord, gens: dict, todo) -> dict:
+        """``coord.run(gens)``; with an aside, each search planned is sent to it at the end
+        of the round that finished it, while the job graph goes on with the others."""
+        if self.aside is None:
+            return coord.run(gens)
+        specs = {s.label: s for s in todo}
+        steps = coord.steps(gens)
+        while True:
+            try:
+                done = next(steps)
+            except StopIteration as stop:
+                return stop.value
+            for label in done:
+                call = self._call(specs[label], done[label], 0.0)
+                if label not in self.aside and self._worth_a_trip(call):
+                    # the drawing reads no timing field: the job's wall-clock is not known
+                    # yet, and the record written (_write) carries it
+                    self.aside.send(label, self.vturn, call)
+
+    def _call(self, spec, planned, wall: float) -> tuple:
+        """The arguments of ``engine.finish.finish`` after (model, V-turn table) for one
+        planned search (``planned``: its (result, counters))."""
+        result, counters = planned
+        plan_, executed = result if spec.closed_loop else (result, None)
+        return (self.piles[spec.pile], spec, shipped(plan_), executed,
+                self._record_fields(spec, counters, wall), self.job.plots)
+
+    def _worth_a_trip(self, call: tuple) -> bool:
+        # a closed-loop search (executed as it was planned) without plots has nothing
+        # left to do: finished here at once
+        return call[3] is None or self.job.plots
 
     def _phases(self) -> dict[str, float]:
         """PHASES in order, rounded to ms."""
@@ -190,26 +246,32 @@ class _JobRun:
     def _finished(self, planned, done, pool, wall: float):
         """Yields (spec, Finished) for every planned search in order, executed in the
         simulator (a closed-loop one executed as it went) and drawn (``engine.finish``):
-        on the workers side by side where there are any, else here.
+        on the workers side by side where there are any, else here, and with an aside
+        partly there (``engine.finish.Aside``: what it has not started on is taken back
+        and computed here, latest first, while it finishes the rest).
 
         The phases stay wall-clock: the seconds spent here, less the caller's writes
         (``writes_s``) in between, are split between execution and plots by their shares
         of the time the searches took where they ran.
         """
-        calls, remote = [], []
-        for spec in planned:
-            result, counters = done[spec.label]
-            plan_, executed = result if spec.closed_loop else (result, None)
-            calls.append((self.piles[spec.pile], spec, shipped(plan_), executed,
-                          self._record_fields(spec, counters, wall), self.job.plots))
-            # a closed-loop search without plots has nothing left to do: not worth a trip
-            remote.append(pool is not None and (executed is None or self.job.plots))
+        calls = [self._call(spec, done[spec.label], wall) for spec in planned]
+        remote = [pool is not None and self._worth_a_trip(c) for c in calls]
         t0, writes0 = time.perf_counter(), self.phases.get("writes_s", 0.0)
         sent = [c for c, r in zip(calls, remote, strict=True) if r]
         answers = iter(pool.call_each(finish, sent) if sent else ())
+        here = {}  # label -> Finished taken back from the aside
+        while self.aside is not None and (taken := self.aside.take_unstarted()) is not None:
+            here[taken[0]] = taken[1]
         exec_s = plots_s = 0.0
         for spec, c, r in zip(planned, calls, remote, strict=True):
-            fin = next(answers) if r else finish(self.model, self.vturn, *c)
+            if r:
+                fin = next(answers)
+            elif spec.label in here:
+                fin = here.pop(spec.label)
+            elif self.aside is not None and spec.label in self.aside:
+                fin = self.aside.take(spec.label)
+            else:
+                fin = finish(self.model, self.vturn, *c)
             exec_s, plots_s = exec_s + fin.execution_s, plots_s + fin.plots_s
             yield spec, fin
         spent = time.perf_counter() - t0 - (self.phases.get("writes_s", 0.0) - writes0)

@@ -24,9 +24,10 @@ log = logging.getLogger(__name__)
 def write_finished(out: Path, *, job: str, records: dict, fresh: list, reused: int, coord,
                    cache, workers: list[dict], wall_s: float, t_start: float,
                    phases: dict[str, float] | None = None,
-                   driver_cpu_s: float | None = None) -> None:
+                   driver_cpu_s: float | None = None, finished_aside: int = 0) -> None:
     """job.json for a run that got to its end: ``records`` ({label: SearchRecord}) of all
-    its searches, ``fresh`` the ones it computed, ``reused`` how many it read back."""
+    its searches, ``fresh`` the ones it computed, ``reused`` how many it read back,
+    ``finished_aside`` how many of those an aside process executed and drew."""
     summary = JobSummary(
         job=job, searches=tuple(records), wall_clock_s=wall_s,
         driver_cpu_s=None if driver_cpu_s is None else round(driver_cpu_s, 3),
@@ -38,7 +39,7 @@ def write_finished(out: Path, *, job: str, records: dict, fresh: list, reused: i
         total_wall_clock_s=time.perf_counter() - t_start,
         previous_runs=earlier_runs(out / "job.json", reused=bool(reused),
                                    written={r.label for r in fresh}),
-        failed=dict(coord.failed), phases=dict(phases or {}))
+        failed=dict(coord.failed), phases=dict(phases or {}), finished_aside=finished_aside)
     write_json(out / "job.json", summary.to_json())
 
 

@@ -275,6 +275,59 @@ def test_plans_executed_and_drawn_on_the_workers_are_the_drivers(tmp_path, ray_t
         assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
 
 
+def test_an_aside_process_finishes_what_this_process_plans_the_same(tmp_path, serial, table):
+    """run_job(aside=True): each search planned here is executed and drawn in a second
+    process once planned, or taken back here where that process has not started on it:
+    the same records and PNG bytes as without the aside."""
+    import time
+
+    from wlplan.engine.finish import Aside, finish
+    from wlplan.models.errors import InputError
+
+    job = {"model": "oracle", "horizon": 2, "plots": True,
+           "sweep": [{"piles": [0], "strategies": ["nominal", "greedy", "tree"], "depths": [2]}]}
+    here = run_job(parse_job(job), tmp_path / "here", workers=0, model=MODEL, progress=False)
+    there = run_job(parse_job(job), tmp_path / "aside", workers=0, model=MODEL, progress=False,
+                    aside=True)
+    assert list(there) == list(here) and len(there) == 3
+    for label, rec in there.items():
+        assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
+        for name in PLOT_FILES:
+            png = (tmp_path / "aside" / label / name).read_bytes()
+            assert png.startswith(b"\x89PNG") and len(png) > 10_000, (label, name)
+            assert png == (tmp_path / "here" / label / name).read_bytes(), (label, name)
+    summary = json.loads((tmp_path / "aside" / "job.json").read_text())
+    assert 0 <= summary.get("finished_aside", 0) <= 3
+    with pytest.raises(InputError, match="aside"):  # Ray workers finish their own
+        run_job(parse_job(job), tmp_path / "no", workers=2, model=MODEL, progress=False,
+                aside=True)
+    assert not (tmp_path / "no").exists()
+
+    # the aside alone: an answer from its process, then one computed here once it died
+    spec = parse_job(JOB).searches[0]
+    call = (spec.pile.load(), spec, serial[spec.label], None, {}, False)
+    side = Aside()
+    try:
+        side.send("a", table, call)
+        t0 = time.monotonic()
+        while "a" in side.queued and time.monotonic() - t0 < 120:
+            time.sleep(0.05)
+        fin = side.take("a")
+        assert side.answered == 1 and len(fin.executed) == 2
+
+        def numbers(f):
+            return np.array([np.r_[e.load, e.vturn] for e in f.executed])
+
+        assert np.array_equal(numbers(fin), numbers(finish(None, table, *call)))
+        for process in list(side._pool._processes.values()):
+            process.kill()
+            process.join()
+        side.send("b", table, call)
+        assert np.array_equal(numbers(side.take("b")), numbers(fin)) and side.answered == 1
+    finally:
+        side.close()
+
+
 def test_finish_drops_the_executed_piles_only_when_nothing_writes_them(serial, table):
     from wlplan.engine.finish import finish
 
