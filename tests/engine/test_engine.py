@@ -159,8 +159,11 @@ def test_a_worker_out_of_piles_computes_a_share_of_the_last_ones(tmp_path, ray_t
     """One deep search on one pile, three greedy ones on the others: the worker that plans
     the three finishes first and then computes batches of the deep search's rounds
     (workers.backends.AssistedBackend), with the plans and counts of one process."""
+    # the deep search has several times the work of the three greedy ones together, so
+    # the worker that plans those rests while the deep one still has seconds to go
     job = parse_job({"model": "oracle", "horizon": 3,
-                     "sweep": [{"piles": [0], "strategies": ["tree"], "depths": [3]},
+                     "sweep": [{"piles": [0], "strategies": ["tree"], "depths": [3],
+                                "horizon": [4]},
                                {"piles": [1, 2, 3], "strategies": ["greedy"]}]})
     local = run_job(job, tmp_path / "local", workers=0, model=MODEL, progress=False)
     records = run_job(job, tmp_path / "piles", workers=2, model=MODEL, progress=False,
