@@ -6,6 +6,7 @@ read back instead of run, ``engine.reuse``; the run's ``job.json``, ``engine.sum
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from dataclasses import dataclass
@@ -24,6 +25,8 @@ from wlplan.engine.shards import Shards, schedule_for, search_of
 from wlplan.models.atomic import write_text
 from wlplan.models.errors import InputError
 from wlplan.workers.backends import LocalBackend, RayBackend
+
+log = logging.getLogger(__name__)
 
 
 def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | None = None,
@@ -74,13 +77,23 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
         # before the V-turn table, which a non-default receiver builds into OUT/
         check_reachable(address)
     # everything below until the job graph is loading: the aside's start overlaps it
-    side = Aside() if aside else None
+    side = _aside() if aside else None
     try:
         return _run_checked(job, out, piles, workers, address, cache_path, progress, model,
                             reuse, schedule, side, t_start)
     finally:
         if side is not None:
             side.close()
+
+
+def _aside() -> Aside | None:
+    """An aside process, or None (after a warning) where this system cannot start one: the
+    run then finishes every search here, as without it."""
+    try:
+        return Aside()
+    except OSError as e:  # no process or semaphore to be had (a container's /dev/shm, say)
+        log.warning("no aside process (%s): the plans are executed and drawn here", e)
+        return None
 
 
 def _run_checked(job, out, piles, workers, address, cache_path, progress, model, reuse,

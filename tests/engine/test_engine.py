@@ -331,6 +331,20 @@ def test_an_aside_process_finishes_what_this_process_plans_the_same(tmp_path, se
         side.close()
 
 
+def test_a_system_without_an_aside_process_finishes_here(tmp_path, monkeypatch, caplog):
+    from wlplan.engine import runner
+
+    def refused():
+        raise OSError(38, "Function not implemented")  # no /dev/shm semaphores, say
+
+    monkeypatch.setattr(runner, "Aside", refused)
+    job = {"model": "oracle", "horizon": 1, "sweep": [{"piles": [0], "strategies": ["greedy"]}]}
+    recs = run_job(parse_job(job), tmp_path / "out", workers=0, model=MODEL, progress=False,
+                   aside=True)
+    assert len(recs) == 1 and "no aside process" in caplog.text
+    assert "finished_aside" not in json.loads((tmp_path / "out" / "job.json").read_text())
+
+
 def test_finish_drops_the_executed_piles_only_when_nothing_writes_them(serial, table):
     from wlplan.engine.finish import finish
 
