@@ -7,8 +7,8 @@ import math
 
 import cv2
 import numpy as np
-from scipy.ndimage import correlate1d, gaussian_filter1d
 from wlplan.models.heightfield import Heightfield
+from wlplan.models.jit import jit
 from wlplan.models.scenario import DIG_REGION, Region
 
 EDGE_HEIGHT = 0.05  # m; the pile edge is the toe contour where soil first exceeds 5 cm
@@ -61,19 +61,42 @@ def _resample_closed(closed: np.ndarray, step: float) -> np.ndarray:
 
 @functools.lru_cache(maxsize=8)
 def _smoothing_weights(sigma: float) -> np.ndarray:
-    """The correlation weights ``gaussian_filter1d(·, sigma)`` applies: its response to a
-    unit impulse (the kernel is symmetric, and one nonzero input sums exactly)."""
-    radius = int(4.0 * sigma + 0.5)  # gaussian_filter1d's default truncate of 4 σ
-    impulse = np.zeros(2 * radius + 1)
-    impulse[radius] = 1.0
-    return gaussian_filter1d(impulse, sigma, mode="constant")
+    """The correlation weights [2r + 1] of ``scipy.ndimage.gaussian_filter1d(·, sigma)``
+    (its default truncation at 4 σ), computed as scipy computes them (tested)."""
+    radius = int(4.0 * sigma + 0.5)
+    x = np.arange(-radius, radius + 1)
+    w = np.exp(-0.5 / (sigma * sigma) * x**2)
+    return (w / w.sum())[::-1]
 
 
 def _smoothed(edge: np.ndarray, smoothing: float) -> np.ndarray:
-    """x and y of an edge polyline [K, 2] smoothed along it, [2, K]: one call, since
-    scipy filters each line on its own, equal to ``gaussian_filter1d(edge.T, σ, axis=1,
-    mode="wrap")`` with σ = ``smoothing`` / 0.1 m, bit for bit (tested)."""
-    return correlate1d(edge.T, _smoothing_weights(smoothing / _STEP), axis=1, mode="wrap")
+    """x and y of an edge polyline [K, 2] smoothed along it, [2, K]: equal, bit for bit
+    (tested), to ``scipy.ndimage.gaussian_filter1d(edge.T, σ, axis=1, mode="wrap")`` with
+    σ = ``smoothing`` / 0.1 m, without importing scipy.ndimage (0.4 s of the start of
+    every process that plans)."""
+    xy = np.ascontiguousarray(edge.T, dtype=np.float64)
+    out = np.empty_like(xy)
+    _wrap_correlate_symmetric(xy, _smoothing_weights(smoothing / _STEP), out)
+    return out
+
+
+@jit
+def _wrap_correlate_symmetric(x, w, out):  # pragma: no cover - compiled
+    # scipy.ndimage.correlate1d's loop for a symmetric kernel w [2r + 1] along the rows of
+    # x [n, K], periodic: the centre, then the pairs x[i - k] + x[i + k] from the
+    # outermost in, so the sums are scipy's to the bit
+    r = len(w) // 2
+    n, length = x.shape
+    line = np.empty(length + 2 * r)
+    for row in range(n):
+        for j in range(length + 2 * r):  # the row extended periodically by r each side
+            line[j] = x[row, (j - r) % length]
+        for i in range(length):
+            c = i + r
+            acc = line[c] * w[r]
+            for k in range(r, 0, -1):
+                acc += (line[c - k] + line[c + k]) * w[r - k]
+            out[row, i] = acc
 
 
 def edge_headings(edge: np.ndarray, *, smoothing: float = EDGE_SMOOTHING) -> np.ndarray:

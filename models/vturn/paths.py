@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from functools import cache, lru_cache
 
 import numpy as np
-from scipy.interpolate import BSpline
 from wlplan.models.errors import InputError
 from wlplan.models.scenario import RECEIVER_POSE
 from wlplan.models.vturn.optimiser import sector_minima
@@ -60,6 +59,10 @@ def _system_inverse() -> np.ndarray:
 
 def _basis(s: np.ndarray, der: int) -> np.ndarray:
     """[K, 6]: der-th derivative of the six basis functions N_i at parameters s [K]."""
+    # here, not at the top: a table look-up (every search, every worker) never builds a
+    # spline, and scipy.interpolate's import is 0.4-0.6 s of each process's start
+    from scipy.interpolate import BSpline
+
     eye = np.eye(6)
     out = np.empty((len(s), 6))
     for i in range(6):

@@ -53,16 +53,26 @@ def test_listup_on_an_empty_map_is_empty():
 
 
 def test_the_edge_smoothing_is_scipys_gaussian_filter_bit_for_bit():
-    """listup smooths the edge with gaussian_filter1d's own weights, cached: the same
-    numbers, so the candidates are those of the plain call."""
+    """listup smooths the edge as gaussian_filter1d does (mode "wrap"), to the bit, without
+    importing scipy.ndimage: on the ten piles, and on random polylines as short as three
+    points (the kernel then wraps round them several times)."""
     import math
 
     from scipy.ndimage import gaussian_filter1d
     from wlplan.models.listup import EDGE_SMOOTHING, _smoothed, edge_headings
 
+    for seed in range(10):
+        edge = pile_edge(reference_pile(seed))
+        want = gaussian_filter1d(edge.T, EDGE_SMOOTHING / 0.1, axis=1, mode="wrap")
+        assert np.array_equal(_smoothed(edge, EDGE_SMOOTHING), want), seed
+    rng = np.random.default_rng(0)
+    for n in (3, 10, 81, 1000):
+        for smoothing in (0.3, 1.0, 2.0):
+            line = rng.normal(scale=10.0, size=(n, 2))
+            want = gaussian_filter1d(line.T, smoothing / 0.1, axis=1, mode="wrap")
+            assert np.array_equal(_smoothed(line, smoothing), want), (n, smoothing)
     edge = pile_edge(reference_pile(3))
     sxy = gaussian_filter1d(edge.T, EDGE_SMOOTHING / 0.1, axis=1, mode="wrap")
-    assert np.array_equal(_smoothed(edge, EDGE_SMOOTHING), sxy)
     t = np.roll(sxy, -1, axis=1) - np.roll(sxy, 1, axis=1)  # central differences, cyclic
     assert np.array_equal(edge_headings(edge), np.arctan2(t[1], t[0]) + math.pi / 2)
 
@@ -76,3 +86,21 @@ def test_a_clockwise_contour_becomes_the_same_counter_clockwise_edge():
     x, y = edge[:, 0], edge[:, 1]
     assert np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y) > 0  # counter-clockwise
     assert len(listup(flipped, region=None)) == len(listup(hf, region=None))
+
+
+def test_planning_imports_neither_scipy_ndimage_nor_interpolate():
+    """listup and the V-turn table's look-up run in every planning process; scipy.ndimage
+    and scipy.interpolate are 0.4-0.6 s of a process's start, so they stay out of it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, numpy as np\n"
+            "from wlplan.models.listup import listup\n"
+            "from wlplan.models.pile import reference_pile\n"
+            "from wlplan.models.vturn_table import VTurnTable\n"
+            "poses = listup(reference_pile(0))\n"
+            "VTurnTable.open_or_build(progress=False).lookup(poses, np.full(len(poses), 4e3))\n"
+            "print(sorted(m for m in ('scipy.ndimage', 'scipy.interpolate') if m in sys.modules))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "[]"
