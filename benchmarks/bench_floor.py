@@ -2,6 +2,7 @@
 
     python benchmarks/bench_floor.py [--piles 0-9 --depth 4 --horizon 15] [--pile 3]
                                      [--baseline REV] [--repeat K] [--job DIR/job.json ...]
+                                     [--own PILES]
     python benchmarks/bench_floor.py --quick        # a smoke test (pile 0, d = 1, N = 2)
 
 1. The ms per computed prediction in one process: one tree search per pile of
@@ -34,6 +35,14 @@
    per computed prediction / its workers, with the job graph's ratio to it (the
    engine-speed issue's study goal: ≤ 1.3). Both figures must come from one
    machine and day; the line says when the job.json names another machine.
+4. With ``--own PILES`` beside ``--job``: the job's own work on those piles (its
+   ``job.toml`` beside the job.json, every sweep cut to them), planned in one fresh
+   process (``wlplan run --workers 0``, one torch thread, a scratch folder), as ms of
+   that process's CPU over the job graph per computed prediction, and its ratio to
+   section 1's figure: what the job's mix of searches (depths, closed loop, the
+   state cache) costs per prediction in one process, against the tree searches of
+   section 1. Run ``--repeat`` times, taking turns with section 1's runs (the best
+   of each counts). Printed beside the job's ideal, not in it.
 
 ``--json PATH`` writes section 1's figures (ms per computed prediction, the
 machine, the date): the in-process figure ``wlplan report`` compares a job's
@@ -89,6 +98,55 @@ for seed in spec["piles"]:
                          "requested": c.requested, "cycles": cycles})
 json.dump(out, sys.stdout)
 '''
+
+# Section 4's protocol, in a fresh process (stdin: the job as a dict, cut to the piles)
+_OWN = r'''
+import json, sys, tempfile
+from pathlib import Path
+import torch
+torch.set_num_threads(1)
+from wlplan.engine.job import parse_job
+from wlplan.engine.records import JobSummary
+from wlplan.engine.runner import run_job
+job = parse_job(json.load(sys.stdin), name="own")
+with tempfile.TemporaryDirectory() as tmp:
+    run_job(job, Path(tmp) / "out", workers=0, progress=False)
+    path = Path(tmp) / "out" / "job.json"
+    s = JobSummary.from_json(json.loads(path.read_text()), path)
+json.dump({"graph_s": s.wall_clock_s, "cpu_s": s.driver_cpu_s,
+           "computed": s.computed_this_run.predictions, "searches": len(s.searches)},
+          sys.stdout)
+'''
+
+
+def _own_job(path: Path, piles: list[int]) -> dict | str:
+    """Section 4's job for one job.json: its job.toml with every sweep cut to ``piles``,
+    as a dict for parse_job; or why there is none."""
+    import tomllib
+
+    toml = path.parent / "job.toml"
+    if not toml.is_file():
+        return f"{path}: no job.toml beside it, so its own work is not timed"
+    data = tomllib.loads(toml.read_text())
+    sweeps = []
+    for sw in data.get("sweep", [{}]):
+        kept = [p for p in sw.get("piles", data.get("piles", [])) if p in piles]
+        if kept:
+            sweeps.append({**sw, "piles": kept})
+    if not sweeps:
+        return f"{path}: no sweep plans piles {_spans(piles)}"
+    return {**data, "sweep": sweeps}
+
+
+def _own_line(runs: list[dict], piles: list[int], ms: float) -> str:
+    """Section 4's line: the best of ``runs`` (_OWN's answers), against ``ms``."""
+    best = min(runs, key=lambda r: r["cpu_s"] / max(r["computed"], 1))
+    own = best["cpu_s"] / max(best["computed"], 1) * 1e3
+    return (f"    its own work on piles {_spans(piles)} in one process ({best['searches']} "
+            f"searches, best of {len(runs)}, alternating with section 1's runs): "
+            f"{best['computed']} computed predictions, job graph {best['graph_s']:.1f} s, "
+            f"{own:.3f} CPU-ms each = x{own / ms:.2f} of section 1's figure")
+
 
 # (module, attribute, label): the functions timed, by the name their callers look
 # them up under (two names for one label: the paths a part takes); a part nested in
@@ -240,6 +298,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None, help="write section 1's figures here")
     ap.add_argument("--job", type=Path, nargs="*", default=[],
                     help="job.json files written by `wlplan run`")
+    ap.add_argument("--own", type=_parse_piles, default=None,
+                    help="with --job: time the job's own work on these piles in one process")
     ap.add_argument("--quick", action="store_true", help="pile 0, d = 1, N = 2: a smoke test")
     args = ap.parse_args(argv)
     if args.quick:
@@ -253,10 +313,14 @@ def main(argv=None) -> int:
     print(machine_line(f"torch 1 thread; world model {model.identity}"))
     spec = {"piles": args.piles, "depth": args.depth, "horizon": args.horizon}
     ok = True
+    own_jobs = {path: _own_job(path, args.own) for path in args.job} if args.own else {}
+    own_runs = {path: [] for path, j in own_jobs.items() if isinstance(j, dict)}
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
         runs, base_runs, cross_runs = [], [], []
         for _ in range(args.repeat):
             runs.append(run_timer(spec))
+            for path in own_runs:  # section 4, taking turns with section 1
+                own_runs[path].append(run_protocol(_OWN, own_jobs[path]))
             if base_path:
                 base_runs.append(run_timer(spec, pythonpath=base_path))
                 if base_runs[-1]["model"] != model.identity:
@@ -305,6 +369,10 @@ def main(argv=None) -> int:
     ok = _profile(model, args) and ok
     for path in args.job:
         print(_job_floor(path, ms))
+        if path in own_runs:
+            print(_own_line(own_runs[path], args.own, ms))
+        elif path in own_jobs:
+            print(own_jobs[path])
     return 0 if ok else 1
 
 

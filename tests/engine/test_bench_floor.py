@@ -21,9 +21,12 @@ def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
                      computed_this_run=Computed(1000, 0), rounds=1, cache=CacheStats(),
                      workers=workers, machine=Machine.here(), total_wall_clock_s=11.0)
     (tmp_path / "job.json").write_text(json.dumps(job.to_json()))
+    # section 4 plans the job.toml beside it, cut to --own's piles, in one process
+    (tmp_path / "job.toml").write_text('model = "oracle"\nhorizon = 1\n[[sweep]]\n'
+                                       'piles = [0, 1]\nstrategies = ["greedy", "nominal"]\n')
     r = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_floor.py"), "--quick",
-                        "--job", str(tmp_path / "job.json")], capture_output=True, text=True,
-                       timeout=600, cwd=ROOT)
+                        "--job", str(tmp_path / "job.json"), "--own", "1"],
+                       capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "check: the first decision equals the serial evaluator's: True" in r.stdout
     assert "floor (busiest worker, no overhead) 8.0 s" in r.stdout
@@ -33,6 +36,12 @@ def test_floor_benchmark_checks_against_the_serial_evaluator(tmp_path):
     ms = float(r.stdout.split("ideal = 1000 computed x ")[1].split(" ms")[0])
     ratio = float(r.stdout.split("job graph / ideal = ")[1].split()[0])
     assert ratio == pytest.approx(10.0 / (1000 * ms / 1e3 / 2), rel=5e-3)  # both printed rounded
+    own = next(line for line in r.stdout.splitlines() if "its own work on piles 1" in line)
+    assert "(2 searches, best of 1," in own
+    computed, each, times = (float(own.split(x)[0].split()[-1].lstrip("x")) for x in (
+        " computed predictions", " CPU-ms each", " of section 1's figure"))
+    assert computed > 0 and each > 0
+    assert times == pytest.approx(each / ms, rel=0.02)
 
 
 def test_floor_benchmark_checks_a_model_change_through_the_baselines_weights():
