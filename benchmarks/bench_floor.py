@@ -302,6 +302,8 @@ def main(argv=None) -> int:
                     help="with --job: time the job's own work on these piles in one process")
     ap.add_argument("--quick", action="store_true", help="pile 0, d = 1, N = 2: a smoke test")
     args = ap.parse_args(argv)
+    if args.own and not args.job:
+        ap.error("--own times a job's own work: give the job's job.json with --job")
     if args.quick:
         args.piles, args.pile, args.depth, args.horizon = [0], 0, 1, 2
 

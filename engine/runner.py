@@ -220,17 +220,19 @@ class _JobRun:
         if self.aside is None:
             return coord.run(gens)
         specs = {s.label: s for s in todo}
+        seen: set[str] = set()  # finished searches looked at (sent, or nothing left to do)
         steps = coord.steps(gens)
         while True:
             try:
                 done = next(steps)
             except StopIteration as stop:
                 return stop.value
-            for label in done:
+            for label in done.keys() - seen:
+                seen.add(label)
+                # the drawing reads no timing field: the job's wall-clock is not known
+                # yet, and the record written (_write) carries it
                 call = self._call(specs[label], done[label], 0.0)
-                if label not in self.aside and self._worth_a_trip(call):
-                    # the drawing reads no timing field: the job's wall-clock is not known
-                    # yet, and the record written (_write) carries it
+                if self._worth_a_trip(call):
                     self.aside.send(label, self.vturn, call)
 
     def _call(self, spec, planned, wall: float) -> tuple:

@@ -254,17 +254,23 @@ def test_schedule_and_window(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def _same_finish(records, out, want, want_out):
+    """Each search of ``records`` (written to ``out``) executed and drawn as in ``want``
+    (written to ``want_out``): the same executed cycles and PNG bytes."""
+    for label, rec in records.items():
+        assert [c.executed for c in rec.cycles] == [c.executed for c in want[label].cycles]
+        for name in PLOT_FILES:
+            png = (out / label / name).read_bytes()
+            assert png.startswith(b"\x89PNG") and len(png) > 10_000, (label, name)
+            assert png == (want_out / label / name).read_bytes(), (label, name)
+
+
 def test_plans_executed_and_drawn_on_the_workers_are_the_drivers(tmp_path, ray_two_cpus):
     job = {"model": "oracle", "horizon": 2, "plots": True,
            "sweep": [{"piles": [0], "strategies": ["greedy", "tree"], "depths": [2]}]}
     here = run_job(parse_job(job), tmp_path / "here", workers=0, model=MODEL, progress=False)
     there = run_job(parse_job(job), tmp_path / "ray", workers=2, model=MODEL, progress=False)
-    for label, rec in there.items():
-        assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
-        for name in PLOT_FILES:
-            png = (tmp_path / "ray" / label / name).read_bytes()
-            assert png.startswith(b"\x89PNG") and len(png) > 10_000, (label, name)
-            assert png == (tmp_path / "here" / label / name).read_bytes(), (label, name)
+    _same_finish(there, tmp_path / "ray", here, tmp_path / "here")
     phases = json.loads((tmp_path / "ray" / "job.json").read_text())["phases"]
     assert phases["plots_s"] > 0 and phases["execution_s"] > 0
     # without plots a closed-loop search (executed as it planned) stays in the driver,
@@ -293,12 +299,7 @@ def test_an_aside_process_finishes_what_this_process_plans_the_same(tmp_path, se
     there = run_job(parse_job(job), tmp_path / "aside", workers=0, model=MODEL, progress=False,
                     aside=True)
     assert list(there) == list(here) and len(there) == 3
-    for label, rec in there.items():
-        assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
-        for name in PLOT_FILES:
-            png = (tmp_path / "aside" / label / name).read_bytes()
-            assert png.startswith(b"\x89PNG") and len(png) > 10_000, (label, name)
-            assert png == (tmp_path / "here" / label / name).read_bytes(), (label, name)
+    _same_finish(there, tmp_path / "aside", here, tmp_path / "here")
     summary = json.loads((tmp_path / "aside" / "job.json").read_text())
     assert 0 <= summary.get("finished_aside", 0) <= 3
     with pytest.raises(InputError, match="aside"):  # Ray workers finish their own
