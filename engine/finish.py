@@ -72,12 +72,13 @@ class Aside:
     time, in the order sent.
 
     Made when the run starts, so that the process's own start (an interpreter importing
-    the simulator and matplotlib, about 2 CPU-s) overlaps the run's loading on another
-    core. Once the job graph ends, this process takes back the searches the aside has
-    not started on, latest first (:meth:`take_unstarted`), and computes them itself
-    while the aside works through the earliest; :meth:`take` returns a sent search's
-    Finished, the aside's answer or, where its process has died, :func:`finish` run
-    here, so nothing is lost. The answers are those this process would compute: the
+    the simulator and matplotlib, then a warm-up loading and a warm-up figure: about
+    2 CPU-s) overlaps the run's loading on another core, and its first search costs no
+    more than its others. Once the job graph ends, this process takes back the searches
+    the aside has not started on, latest first (:meth:`take_unstarted`), and computes
+    them itself while the aside works through the earliest; :meth:`take` returns a sent
+    search's Finished, the aside's answer or, where its process has died, :func:`finish`
+    run here, so nothing is lost. The answers are those this process would compute: the
     same function on the same arguments (PNG bytes included; tested).
     """
 
@@ -169,6 +170,35 @@ def _start_aside() -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot  # noqa: F401 - what draw_search_plots imports on first use
+
+    _warm_up()
+
+
+def _warm_up() -> None:
+    """Pay now, while the run in the parent is still loading, what the aside's first search
+    would otherwise pay cold: the simulator's compiled kernels (read from Numba's disk
+    cache) and matplotlib's first drawing (fonts, the Agg renderer, the PNG writer).
+    Nothing here is kept: the figure is closed, the loading's answer dropped."""
+    import io
+
+    import matplotlib.pyplot as plt
+    import numpy as np
+    from wlplan.models.heightfield import Heightfield
+    from wlplan.models.simulator import A_LOAD_INITIAL, simulate
+
+    z = np.zeros((40, 40), np.float32)
+    z[:, 20:] = 1.0  # a 1 m step 1 m ahead of the dig point: the bucket meets soil
+    simulate(Heightfield(z, (0.0, 0.0)), (1.0, 2.0, 0.0), A_LOAD_INITIAL)
+    fig, ax = plt.subplots(figsize=(2, 2), dpi=110)
+    im = ax.imshow(z, origin="lower", cmap="terrain")
+    ax.contour(z, levels=[0.5], colors="k", linewidths=0.4)
+    ax.bar([1, 2], [1, 2], 0.4, hatch="//", ec="k", lw=0.3, label="bar")
+    ax.annotate("1", (1, 1), fontsize=7, bbox=dict(boxstyle="round,pad=0.15", fc="w"))
+    ax.set_title("warm-up")
+    ax.legend(fontsize=8)
+    fig.colorbar(im, ax=ax, label="m")
+    fig.savefig(io.BytesIO(), bbox_inches="tight", format="png")
+    plt.close(fig)
 
 
 def _ready() -> bool:

@@ -103,15 +103,16 @@ def plot_subtasks(record, path: Path) -> Path:
         axes, (("M_kg", "mass [t]", 1e-3), ("T_s", "time [s]", 1.0), ("W_J", "work [MJ]", 1e-6)),
         strict=True,
     ):
-        for off, key, hatch in ((-0.2, "predicted", ""), (0.2, "executed", "//")):
+        for off, key, hatch in ((-0.2, "predicted", None), (0.2, "executed", "//")):
             bottom = np.zeros(len(cycles))
             for s, col in colors.items():
                 v = np.array([getattr(getattr(getattr(c, key), s), q) for c in cycles]) * scale
                 if not v.any():
                     continue
-                ax.bar(n + off, v, 0.38, bottom=bottom, color=col, hatch=hatch, ec="k", lw=0.3,
-                       label=f"{s} ({key})" if q == "T_s" else None)
+                ax.add_collection(_bars(n + off, v, bottom, 0.38, color=col, hatch=hatch,
+                                        label=f"{s} ({key})" if q == "T_s" else None))
                 bottom += v
+        ax.autoscale_view()
         ax.set_ylabel(label)
     axes[2].set_xlabel("cycle (left bar: predicted, right bar, hatched: executed)")
     axes[0].set_title(f"{record.pile} · {record.strategy} d={record.depth}"
@@ -121,6 +122,21 @@ def plot_subtasks(record, path: Path) -> Path:
     fig.legend(*axes[1].get_legend_handles_labels(), fontsize=7, ncol=4, loc="upper center",
                bbox_to_anchor=(0.5, 0.0))
     return _save(fig, plt, path)
+
+
+def _bars(x: np.ndarray, height: np.ndarray, bottom: np.ndarray, width: float, *, color,
+          hatch: str | None, label: str | None):
+    """Bars [n] centred at ``x`` from ``bottom`` up by ``height`` as one collection: the
+    pixels of ``ax.bar`` with the same arguments (edges black, 0.3 pt; y = 0 sticky), at a
+    fraction of its cost (one artist, not n)."""
+    from matplotlib.collections import PolyCollection
+
+    x0, x1, top = x - width / 2, x + width / 2, bottom + height
+    verts = np.stack([np.c_[x0, bottom], np.c_[x0, top], np.c_[x1, top], np.c_[x1, bottom]], 1)
+    bars = PolyCollection(verts, facecolors=color, edgecolors="k", linewidths=0.3,
+                          hatch=hatch, label=label)
+    bars.sticky_edges.y.append(0.0)
+    return bars
 
 
 def plot_dig_sequence(hf: Heightfield, record, path: Path, *, region=None,

@@ -79,8 +79,9 @@ def run_job(job: Job, out: Path, *, workers: int | None = None, address: str | N
     # everything below until the job graph is loading: the aside's start overlaps it
     side = _aside() if aside else None
     try:
-        return _run_checked(job, out, piles, workers, address, cache_path, progress, model,
-                            reuse, schedule, side, t_start)
+        return _run_checked(job, out, piles, workers=workers, address=address,
+                            cache_path=cache_path, progress=progress, model=model, reuse=reuse,
+                            schedule=schedule, side=side, t_start=t_start)
     finally:
         if side is not None:
             side.close()
@@ -96,9 +97,13 @@ def _aside() -> Aside | None:
         return None
 
 
-def _run_checked(job, out, piles, workers, address, cache_path, progress, model, reuse,
-                 schedule, side, t_start) -> dict[str, SearchRecord]:
-    """run_job once its input is checked (and the aside, if any, started)."""
+def _run_checked(job: Job, out: Path, piles: dict, *, workers: int | None,
+                 address: str | None, cache_path: Path | None, progress: bool, model,
+                 reuse: bool, schedule: str, side: Aside | None,
+                 t_start: float) -> dict[str, SearchRecord]:
+    """run_job once its input is checked (and the aside, if any, started): the same
+    arguments, plus ``piles`` ({engine.piles.PileSource: Heightfield}, loaded), ``side``
+    (the aside or None) and ``t_start`` (``time.perf_counter()`` at run_job's start, s)."""
     if model is None:  # Ray workers load the shipped networks themselves
         model = load_model(job.model) if workers == 0 else model_handle(job.model)
     vturn = vturn_table_for(job.searches[0], out / "vturn_cache", progress=progress)

@@ -68,15 +68,21 @@ def _cost(spec) -> float:
     return spec.horizon * (spec.depth if spec.strategy == "tree" else 1)
 
 
+WIDE = 5  # piles a worker plans at once at the least (window_for)
+
+
 def window_for(n: int, workers: int) -> int:
     """How many piles a worker plans at once, for ``n`` piles on ``workers`` workers: a
-    ``2 × workers``-th of them (20 piles on two workers: 5; ten: 3). The more searches
-    a job graph holds, the wider its batches (a prediction costs ~13 % less with five
-    piles at once than with one, docs/engine.md); with half of them dealt at the start,
-    the rest go to whichever worker frees a place first. When none are left, each
-    worker still holds a window: a worker that finishes its own then computes a share
-    of the others' batches (``workers.backends.AssistedBackend``)."""
-    return max(1, math.ceil(n / (2 * max(workers, 1))))
+    ``2 × workers``-th of them, but at least ``WIDE`` (or a worker's whole share, where
+    that is fewer): 20 piles on two workers: 5; ten: 5; four: 2. The more searches a job
+    graph holds, the wider its batches (a prediction costs ~13 % less with five piles at
+    once than with one, docs/engine.md), so a small job is dealt out at once rather than
+    held back for balance; of a large one, half is dealt at the start and the rest goes
+    to whichever worker frees a place first. When none are left, each worker still holds
+    a window: a worker that finishes its own then computes a share of the others'
+    batches (``workers.backends.AssistedBackend``), which is what balances the end."""
+    w = max(workers, 1)
+    return max(1, math.ceil(n / (2 * w)), min(WIDE, math.ceil(n / w)))
 
 
 @dataclass

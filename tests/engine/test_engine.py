@@ -236,8 +236,9 @@ def test_schedule_and_window(tmp_path):
     from wlplan.engine.shards import schedule_for, window_for
     from wlplan.models.errors import InputError
 
-    assert [window_for(n, 2) for n in (20, 10, 4, 2, 0)] == [5, 3, 1, 1, 1]
-    assert window_for(10, 1) == 5
+    # at least five piles at once, or a worker's whole share; half of a large job
+    assert [window_for(n, 2) for n in (40, 20, 10, 4, 3, 2, 0)] == [10, 5, 5, 2, 2, 1, 1]
+    assert window_for(10, 1) == 5 and window_for(3, 1) == 3
     auto = dict(schedule="auto", local=True)
     assert schedule_for(**auto, n_piles=4, workers=2) == "piles"
     assert schedule_for(**auto, n_piles=3, workers=2) == "rounds"  # a worker would idle
@@ -459,6 +460,7 @@ def test_interrupted_job_of_whole_piles_resumes_from_the_store(tmp_path, serial,
     """A Ctrl-C once the first pile is planned: the worker wrote that pile's answers to
     the job's store before it sent its plans, so the rerun computes at most the other
     pile's."""
+    from wlplan.engine import shards
     from wlplan.workers.pool import WorkerPool
 
     original = WorkerPool.stream_dealt
@@ -469,6 +471,7 @@ def test_interrupted_job_of_whole_piles_resumes_from_the_store(tmp_path, serial,
                 raise KeyboardInterrupt  # one worker, one pile at a time: the next just begun
             yield w, item
 
+    monkeypatch.setattr(shards, "window_for", lambda n, workers: 1)  # (two piles: 2)
     monkeypatch.setattr(WorkerPool, "stream_dealt", dying)
     with pytest.raises(KeyboardInterrupt):
         run_job(parse_job(JOB), tmp_path / "run", workers=1, model=MODEL, progress=False,
@@ -484,7 +487,9 @@ def test_interrupted_job_of_whole_piles_resumes_from_the_store(tmp_path, serial,
         by_pile.setdefault(label.split("/")[0], 0)
         by_pile[label.split("/")[0]] += rec.predictions.computed
     computed = sum(r.predictions.computed for r in resumed.values())
-    assert 0 < computed <= max(by_pile.values())  # the first pile's all from the store
+    # the first pile's all from the store; of the other, what the worker had not planned
+    # when Ray stopped it (it goes on until then: on a fast machine, all of it)
+    assert computed <= max(by_pile.values()) < sum(by_pile.values())
     assert json.loads((tmp_path / "run" / "job.json").read_text())["previous_runs"] == [stopped]
 
 

@@ -303,3 +303,36 @@ def test_figure_readability(study, tmp_path, monkeypatch):
     ax = figs.pop().axes[0]
     assert ax.get_ylabel().startswith("gain over d = 1") and ax.get_title() == "N = 2"
     assert {line.get_label() for line in ax.get_lines()} >= {"executed", "predicted"}
+
+
+
+def test_bars_drawn_as_one_collection_have_the_pixels_of_ax_bar():
+    import io
+
+    import matplotlib.pyplot as plt
+    from PIL import Image
+    from wlplan.engine.plots import _bars
+
+    x = np.arange(1, 16)
+    heights = np.random.default_rng(0).uniform(0.0, 2.0, (2, 3, len(x)))
+    pngs = []
+    for way in ("ax.bar", "_bars"):
+        fig, ax = plt.subplots(figsize=(5, 3), dpi=110)
+        for off, hatch, series in ((-0.2, None, heights[0]), (0.2, "//", heights[1])):
+            bottom = np.zeros(len(x))
+            for col, v in zip(("tab:brown", "tab:orange", "0.6"), series, strict=True):
+                if way == "ax.bar":
+                    ax.bar(x + off, v, 0.38, bottom=bottom, color=col, hatch=hatch or "",
+                           ec="k", lw=0.3, label=col)
+                else:
+                    ax.add_collection(_bars(x + off, v, bottom, 0.38, color=col, hatch=hatch,
+                                            label=col))
+                bottom = bottom + v
+        ax.autoscale_view()
+        ax.legend()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        plt.close(fig)
+        pngs.append(np.asarray(Image.open(buf)))
+    assert pngs[0].shape == pngs[1].shape
+    assert np.array_equal(pngs[0], pngs[1])  # the axes' limits and the legend's patches too
