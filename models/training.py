@@ -46,7 +46,7 @@ class TrainConfig:
     val_fraction: float = 0.1  # of the piles
     test_fraction: float = 0.1  # of the piles
     epochs_psi: int = 30  # upper bound; early stopping usually ends sooner
-    epochs_phi: int = 20
+    epochs_phi: int = 30
     patience: int = 4  # epochs without a better validation loss before stopping
     batch: int = 64
     lr: float = 1e-3  # Adam, decayed by cosine to 5 % over the epoch bound

@@ -16,7 +16,7 @@ def register(sub) -> None:
                         "(replaced whole; refused if it holds other files)")
     p.add_argument("--seed", type=int, default=0, help="split, initialisation, batch order")
     p.add_argument("--epochs-psi", type=int, default=30, help="upper bound (early stopping)")
-    p.add_argument("--epochs-phi", type=int, default=20, help="upper bound (early stopping)")
+    p.add_argument("--epochs-phi", type=int, default=30, help="upper bound (early stopping)")
     p.add_argument("--patience", type=int, default=4, help="early-stopping patience, epochs")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=finite_float, default=1e-3, help="Adam learning rate")

@@ -13,7 +13,7 @@ from wlplan.models.errors import InputError
 from wlplan.models.neural import NeuralWorldModel
 from wlplan.models.training import TrainConfig, load_networks, save, train
 
-SHIPPED_IDENTITY = "neural-43504f0aef260376"
+SHIPPED_IDENTITY = "neural-df84747aa5460628"
 
 
 @pytest.fixture(scope="module")
