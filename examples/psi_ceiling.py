@@ -4,6 +4,7 @@
     python examples/psi_ceiling.py --curve --samples 40000
     python examples/psi_ceiling.py --reach [--samples 10000]
     python examples/psi_ceiling.py --training --samples 40000
+    python examples/psi_ceiling.py --placement --samples 40000
 
 Trains ψ's architecture (models.networks.Psi's encoder and head; MSE on
 standardised M, T, W, Adam, 12 epochs, no mirroring) on three datasets of
@@ -44,6 +45,14 @@ shipped ones; decoupled weight decay (AdamW) 0.01 and 0.1; patience 8 with 60
 epochs; batches of 256; a learning rate of 3e-4 with patience 8 and 60 epochs; and
 reports each run's errors on the validation, test and training piles: whether how
 ψ is trained, rather than what it sees, sets its error.
+
+With ``--placement`` it trains ψ as ``--training`` does (the shipped settings) on
+36×36 windows over 3.6 m placed at six distances along the heading, from 0.8 m
+behind the dig point to 0.8 m ahead of it (the shipped 0.6 m behind among them),
+each cut from the dataset's own Φ window (52×52 over 5.2 m, 0.8 m behind to 4.4 m
+ahead, the same 0.1 m cells: a slice of it is the ψ window placed there, to float
+rounding): whether the SPEC's window size, placed elsewhere, sees more of what decides
+a loading.
 
 With ``--capacity`` it trains the shipped ψ and one at the sizes ψ had in model v1
 (16/32/32 encoder channels, a 128-wide head: 91,299 parameters) for ``--epochs``
@@ -233,10 +242,12 @@ TRAINING = {  # --training: wlplan train's ψ fit with one setting changed (Trai
 }
 
 
-def fit_as_trained(path: Path, change: dict) -> dict:
+def fit_as_trained(path: Path, change: dict, back: float | None = None) -> dict:
     """ψ fitted by ``wlplan train``'s own loop (models.training._fit, one thread) with the
     TrainConfig fields of ``change`` (``weight_decay``: AdamW instead of Adam); its
-    relative errors M / T / W on each split, all, fresh and dug faces."""
+    relative errors M / T / W on each split, all, fresh and dug faces. ``back`` (m, a
+    multiple of 0.1 in [-0.8, 0.8]): ψ's 36×36 window starts that far behind the dig point
+    instead, cut from the dataset's Φ window."""
     import torch
     import wlplan.models.training as T
     from wlplan.models.dataset import load
@@ -248,7 +259,8 @@ def fit_as_trained(path: Path, change: dict) -> dict:
     d = load(path)
     masks = T.split_by_pile(d["pile"], seed=0, val=0.1, test=0.1)
     cfg = T.TrainConfig(data=str(path), out="-", threads=1, **change)
-    h, a = torch.from_numpy(d["h_psi"]), torch.from_numpy(d["a_load"])
+    h = torch.from_numpy(d["h_psi"] if back is None else _placed(d["h_phi"], back))
+    a = torch.from_numpy(d["a_load"])
     y = torch.from_numpy(d["mtw"]).float()
     tr = masks["train"]
     rng = T._seed(cfg.seed, None)
@@ -273,10 +285,25 @@ def fit_as_trained(path: Path, change: dict) -> dict:
     return out
 
 
-def _print_training(runs: dict, args) -> None:
+PLACEMENTS = (0.8, 0.6, 0.2, -0.2, -0.5, -0.8)  # --placement: m of ψ's window behind the dig point
+
+
+def _placed(h_phi: np.ndarray, back: float) -> np.ndarray:
+    """ψ's window [B, 36, 36] starting ``back`` m behind the dig point, sliced from the Φ
+    windows ``h_phi`` [B, 52, 52] (m; both 0.1 m cells, rows along the heading)."""
+    from wlplan.models.window import PHI_WINDOW, PSI_WINDOW
+
+    r0 = round((PHI_WINDOW.back - back) / PHI_WINDOW.cell)
+    c0 = (PHI_WINDOW.n - PSI_WINDOW.n) // 2
+    if not 0 <= r0 <= PHI_WINDOW.n - PSI_WINDOW.n:
+        raise ValueError(f"a window {back} m behind the dig point is not inside the Φ window")
+    return np.ascontiguousarray(h_phi[:, r0:r0 + PSI_WINDOW.n, c0:c0 + PSI_WINDOW.n])
+
+
+def _print_training(runs: dict, args, first: str = "ψ trained with") -> None:
     print(f"{args.samples} loadings, ψ fitted as wlplan train fits it; relative error "
           "M / T / W")
-    print("| ψ trained with | epochs run | validation: all | dug faces | test: all | dug faces "
+    print(f"| {first} | epochs run | validation: all | dug faces | test: all | dug faces "
           "| own training piles: all |\n| --- | --- | --- | --- | --- | --- | --- |")
     for name, r in runs.items():
         cells = [" / ".join(f"{r[s][k][q]:.1%}" for q in "MTW")
@@ -303,6 +330,9 @@ def main(argv=None) -> int:
     ap.add_argument("--training", action="store_true",
                     help="ψ fitted as wlplan train fits it, with its settings changed one at "
                          "a time (weight decay, patience, batch, learning rate)")
+    ap.add_argument("--placement", action="store_true",
+                    help="ψ's 36x36 window placed from 0.8 m behind to 0.8 m ahead of the dig "
+                         "point, fitted as wlplan train fits it")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     if args.samples < 150 or args.epochs < 1:  # 50 loadings a pile: three piles to split
@@ -325,6 +355,17 @@ def main(argv=None) -> int:
                     for name, change in TRAINING.items()}
             runs = {k: f.result() for k, f in jobs.items()}
         _print_training(runs, args)
+        return 0
+    if args.placement:
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(2) as ex:  # one core each
+            jobs = {(f"{back:.1f} m behind the dig point to {3.6 - back:.1f} m ahead" if back > 0
+                     else f"{-back:.1f} m ahead of the dig point to {3.6 - back:.1f} m ahead")
+                    + (" (shipped)" if back == 0.6 else ""):
+                    ex.submit(fit_as_trained, base, {}, back) for back in PLACEMENTS}
+            runs = {k: f.result() for k, f in jobs.items()}
+        _print_training(runs, args, first="ψ's window, 36×36 over 3.6 m, from")
         return 0
     if args.capacity:
         from concurrent.futures import ProcessPoolExecutor

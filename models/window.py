@@ -9,12 +9,14 @@ Where the dig point sits:
 
 * Φ window (52×52 over 5.2 m): ``back = 0.8 m``, so the dig point is on the
   boundary between rows 7 and 8, and between columns 25 and 26 (centred
-  across). The window reaches 4.4 m into the pile: the bucket's cut (the
-  simulator's auto-dig crowds at most 4.2 m) and the slope that settles into
-  it, and 0.8 m back over the apron the spill leaves in front of the face.
+  across). The window reaches 4.4 m into the pile: the bucket's cut into a
+  fresh face (the edge travels 3.0–4.4 m there; on a dug face the auto-dig
+  crowds up to its 6 m limit) and the slope that settles into it, and 0.8 m
+  back over the apron the spill leaves in front of the face.
 * ψ window (36×36 over 3.6 m): ``back = 0.6 m``, the dig point between rows 5
-  and 6 and between columns 17 and 18; the window reaches 3.0 m ahead, the
-  soil the bucket can reach.
+  and 6 and between columns 17 and 18; the window reaches 3.0 m ahead, into
+  the face the bucket meets (docs/world-model.md, "What limits ψ", on where
+  this placement stands against others of the same size).
 """
 
 from __future__ import annotations

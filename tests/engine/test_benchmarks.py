@@ -248,3 +248,36 @@ def test_psi_ceiling_training_fits_psi_as_wlplan_train_does(tmp_path):
         epochs_phi=1), log=lambda line: None)
     shipped = next(iter(runs.values()))
     assert abs(shipped["best_val_loss"] - report["fit"]["psi"]["best_val_loss"]) < 1e-6
+
+
+def test_psi_ceiling_placement_cuts_psi_windows_from_the_phi_window(tmp_path):
+    """psi_ceiling --placement: the slice 0.6 m behind the dig point is the stored ψ window
+    (to float rounding), so its fit is the shipped one's; a window that leaves the Φ window
+    is refused, and every placement is printed."""
+    import importlib.util
+    import json
+
+    import numpy as np
+    from wlplan.models.dataset import load
+
+    out = tmp_path / "placement.json"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "psi_ceiling.py"),
+                        "--placement", "--samples", "150", "--out", str(tmp_path),
+                        "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    spec = importlib.util.spec_from_file_location("psi_ceiling",
+                                                  ROOT / "examples" / "psi_ceiling.py")
+    ceiling = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ceiling)
+    d = load(tmp_path / "shipped-150.zarr")
+    assert np.abs(ceiling._placed(d["h_phi"], 0.6) - d["h_psi"]).max() < 1e-6
+    assert not np.allclose(ceiling._placed(d["h_phi"], 0.2), d["h_psi"])
+    with pytest.raises(ValueError, match="not inside the Φ window"):
+        ceiling._placed(d["h_phi"], 1.0)
+    runs = json.loads(out.read_text())
+    assert len(runs) == len(ceiling.PLACEMENTS) and sum("(shipped)" in k for k in runs) == 1
+    shipped = next(v for k, v in runs.items() if "(shipped)" in k)
+    own = ceiling.fit_as_trained(tmp_path / "shipped-150.zarr", {})
+    assert abs(shipped["best_val_loss"] - own["best_val_loss"]) < 1e-4
+    assert len({v["best_val_loss"] for v in runs.values()}) == len(runs)
+    assert "0.8 m ahead of the dig point to 4.4 m ahead" in r.stdout
