@@ -11,7 +11,11 @@ model, V-turn table), with ``--workers K`` starting Ray and until every worker i
 ready, the job graph, replaying the plans in the simulator and drawing the plots
 after it, writing the results, the rest of ``run_job`` (job.json) and what follows
 it (shutting Ray down, printing the table, the interpreter's exit), and beside it
-Ray's own floor (its start, bare actors, its shutdown) in a process of its own.
+two floors, each in a process of its own: planning's (an interpreter's start, the
+command's imports, the pile, the shipped world model with torch's import, the V-turn
+table: what any process that plans this job does before its first prediction, so
+``1 + floor / job graph`` is the least end to end / job graph a demo planned in one
+process can reach) and Ray's own (its start, bare actors, its shutdown).
 ``--baseline REV`` runs REV's demo the same way (a temporary ``git worktree``),
 alternating ``--repeat`` times; the best of each side is compared. The parts in
 between come
@@ -105,6 +109,40 @@ print(json.dumps({{"start": t1 - t0, "actors": t2 - t1, "shutdown": t3 - t2}}))
 """
 
 
+PLAN_FLOOR = """
+import json, sys, tempfile, time
+from pathlib import Path
+t0 = time.time()
+import wlplan.engine.cli  # noqa: F401 - what the command imports before it runs
+from wlplan.engine.commands.demo import reference_job
+from wlplan.engine.loaders import load_model, vturn_table_for
+t1 = time.time()
+job = reference_job(cycles={cycles}, model={model!r})
+piles = {{s.pile: s.pile.load() for s in job.searches}}
+t2 = time.time()
+model = load_model(job.model)
+t3 = time.time()
+with tempfile.TemporaryDirectory() as tmp:
+    vturn = vturn_table_for(job.searches[0], Path(tmp) / "vturn_cache", progress=False)
+t4 = time.time()
+print(json.dumps({{"t0": t0, "imports": t1 - t0, "pile": t2 - t1, "world model": t3 - t2,
+                  "V-turn table": t4 - t3}}), flush=True)
+"""
+
+
+def plan_floor(args) -> dict:
+    """Seconds a bare interpreter takes before it could make its first prediction of the
+    demo's job, in a subprocess: its start (until its first line runs), the command's
+    imports, the pile, the world model (torch's import with it), the V-turn table."""
+    env = dict(os.environ, RAY_USAGE_STATS_ENABLED="0", RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0")
+    t = time.time()
+    proc = subprocess.run([sys.executable, "-c", PLAN_FLOOR.format(model=args.model,
+                                                                   cycles=args.cycles)],
+                          capture_output=True, text=True, env=env, check=True)
+    got = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {"start": got.pop("t0") - t, **got}
+
+
 def ray_floor(workers: int) -> dict:
     """Seconds of the embedded Ray's start (its import included), ``workers`` bare actors
     importing the workers' code until they answer, and Ray's shutdown, in a subprocess."""
@@ -125,12 +163,13 @@ def main(argv=None) -> int:
     if args.quick:
         args.cycles = 1
     print(machine_line())
-    mine, base, floors = [], [], []
+    mine, base, floors, plan_floors = [], [], [], []
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
         for _ in range(args.repeat):
             mine.append(demo_once(args))
             if mine[-1] is not None:  # what Ray alone costs, beside a demo run without it
                 floors.append(ray_floor(mine[-1]["workers"] or min(os.cpu_count() or 1, 2)))
+                plan_floors.append(plan_floor(args))
             if base_path:
                 base.append(demo_once(args, pythonpath=base_path))
                 if base[-1] is not None:
@@ -146,6 +185,13 @@ def main(argv=None) -> int:
           f"{r['end_to_end'] <= GOAL * r['graph']}){f' (best of {args.repeat})' if base else ''}")
     for name, seconds in r["parts"].items():
         print(f"    {name:<40} {seconds:6.2f} s {100 * seconds / r['end_to_end']:5.1f} %")
+    if plan_floors:
+        f = min(plan_floors, key=lambda f: sum(f.values()))
+        total = sum(f.values())
+        print(f"planning's own floor (best of {len(plan_floors)}): "
+              + ", ".join(f"{k} {v:.2f} s" for k, v in f.items())
+              + f": {total:.2f} s = x{total / r['graph']:.2f} of the job graph; with the job "
+              f"graph and nothing after it: x{1 + total / r['graph']:.2f}")
     if floors:
         f = min(floors, key=lambda f: sum(f.values()))
         total = sum(f.values())

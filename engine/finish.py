@@ -15,6 +15,7 @@ the job graph has planned it, while the job graph goes on with the others.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import threading
 import time
@@ -91,6 +92,7 @@ class Aside:
         self._args: dict[str, tuple] = {}  # label -> finish's arguments
         self._futures: dict[str, Future] = {}  # label -> handed to the process
         self._busy = self._pool.submit(_ready)  # the process starts now, not at a search
+        self._started = self._busy  # its answer: the process's pid
         self._busy.add_done_callback(self._next)
         self.answered = 0  # searches finished by the process (the rest: here)
 
@@ -156,9 +158,24 @@ class Aside:
         return finish(None, *args)
 
     def close(self) -> None:
-        """Stop the process (what it has not started is dropped); returns once it is gone."""
+        """Stop the process (what it has not started is dropped); returns once it is gone.
+        Where every search it was handed has been answered, the process holds nothing
+        this one needs (its answers came back whole, it writes no file), so it is ended
+        with SIGTERM rather than waited for through its interpreter's exit (a third of a
+        second with matplotlib and Numba loaded, which this process's own exit would
+        wait for). Where it is still on a search (a run that failed or was interrupted),
+        it is asked to stop after that search, as the pool does."""
         with self._lock:
             self._queued.clear()
+            idle = all(f.done() for f in (self._busy, *self._futures.values())
+                       if f is not None)
+        pid = (self._started.result() if idle and self._started.done()
+               and self._started.exception() is None else None)
+        if pid is not None:
+            try:
+                os.kill(pid, signal.SIGTERM)
+            except ProcessLookupError:  # gone already
+                pass
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -201,5 +218,5 @@ def _warm_up() -> None:
     plt.close(fig)
 
 
-def _ready() -> bool:
-    return True
+def _ready() -> int:
+    return os.getpid()

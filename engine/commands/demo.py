@@ -31,6 +31,17 @@ REFERENCE_JOB = {
 }
 
 
+def reference_job(*, seed: int = 0, cycles: int = HORIZON, model: str = DEFAULT_MODEL):
+    """The demo's job (an engine.job.Job): pile ``seed``, horizon ``cycles``, the four
+    strategies, the tree at d = min(TREE_DEPTH, cycles), with the world model ``model``."""
+    from wlplan.engine.job import parse_job
+
+    spec = dict(REFERENCE_JOB, model=model, horizon=cycles)
+    spec["sweep"] = [dict(REFERENCE_JOB["sweep"][0], piles=[seed],
+                          depths=[min(TREE_DEPTH, cycles)])]
+    return parse_job(spec, name="reference")
+
+
 def register(sub) -> None:
     p = sub.add_parser("demo", help="plan the reference scenario (pile 0, four strategies)")
     p.add_argument("--seed", type=int, default=0, help="reference pile seed")
@@ -49,7 +60,6 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from wlplan.engine.commands._args import check_out_dir
-    from wlplan.engine.job import parse_job
     from wlplan.engine.runner import run_job
     from wlplan.engine.tables import print_job_summary
     from wlplan.models.errors import InputError
@@ -59,10 +69,7 @@ def run(args) -> int:
     if args.cycles < 1:
         raise InputError(f"--cycles must be >= 1, got {args.cycles}")
     check_out_dir(args.out)
-    spec = dict(REFERENCE_JOB, model=args.model, horizon=args.cycles)
-    spec["sweep"] = [dict(REFERENCE_JOB["sweep"][0], piles=[args.seed],
-                          depths=[min(TREE_DEPTH, args.cycles)])]
-    job = parse_job(spec, name="reference")
+    job = reference_job(seed=args.seed, cycles=args.cycles, model=args.model)
     aside = args.workers == 0 and (os.cpu_count() or 1) >= 2
     records = run_job(job, args.out, workers=args.workers, reuse=not args.fresh, aside=aside)
     print(f"reference scenario, pile {args.seed}, N = {args.cycles} "

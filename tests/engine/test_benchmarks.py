@@ -74,6 +74,9 @@ def test_demo_benchmark_prints_the_split():
         assert part in r.stdout
     assert r.stdout.startswith("machine: ")
     assert "check: all 4 searches finished with results.json and plots" in r.stdout
+    floor = next(line for line in r.stdout.splitlines() if line.startswith("planning's own"))
+    for part in ("start", "imports", "pile", "world model", "V-turn table", "nothing after it"):
+        assert part in floor
 
 
 def test_action_headroom_example(tmp_path):

@@ -333,6 +333,30 @@ def test_an_aside_process_finishes_what_this_process_plans_the_same(tmp_path, se
         side.close()
 
 
+def test_an_aside_that_answered_everything_is_ended_at_close(serial, table):
+    """Aside.close: a process with no search left in it is ended (SIGTERM), not waited for
+    through its interpreter's exit, and it is gone when close returns."""
+    import signal
+    import time
+
+    from wlplan.engine.finish import Aside
+
+    spec = parse_job(JOB).searches[0]
+    call = (spec.pile.load(), spec, serial[spec.label], None, {}, False)
+    side = Aside()
+    try:
+        side.send("a", table, call)
+        t0 = time.monotonic()
+        while "a" in side.queued and time.monotonic() - t0 < 120:
+            time.sleep(0.05)
+        side.take("a")
+        processes = list(side._pool._processes.values())
+    finally:
+        side.close()
+    assert side.answered == 1 and len(processes) == 1
+    assert not processes[0].is_alive() and processes[0].exitcode == -signal.SIGTERM
+
+
 def test_a_system_without_an_aside_process_finishes_here(tmp_path, monkeypatch, caplog):
     from wlplan.engine import runner
 
