@@ -266,6 +266,9 @@ def accuracy(phi: Phi, psi: Psi, d: dict, *, density: float = SOIL_DENSITY) -> d
     mass balance (models.mass_balance) with ψ's M at the same action. The
     ``phi_raw_*`` figures are φ alone, and ``phi_psi_mass_gap`` compares φ
     alone with ψ (after the balance they agree by construction).
+    ``phi_balance_ceiling_rel_error_removed_volume`` is what the balance would miss
+    with an exact ψ: the executed M / ρ against the volume the window loses (cuts and
+    spill outside the window make them differ; examples/phi_window.py).
     """
     h_psi, h_phi = torch.from_numpy(d["h_psi"]), torch.from_numpy(d["h_phi"])
     a = torch.from_numpy(np.asarray(d["a_load"], np.float32))
@@ -302,6 +305,8 @@ def accuracy(phi: Phi, psi: Psi, d: dict, *, density: float = SOIL_DENSITY) -> d
         "phi_cell_mean_abs_change_m": float(np.abs(dz_true).mean()),
         **phi_figures(raw, "phi_raw_"),
         "phi_psi_mass_gap": float(relative_error(rem_raw * density, mtw[:, 0])),
+        "phi_balance_ceiling_rel_error_removed_volume":
+            float(relative_error(np.asarray(d["mtw"])[:, 0] / density, rem_true)),
     }
 
 

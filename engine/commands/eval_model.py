@@ -235,7 +235,9 @@ def _print_accuracy(acc: dict, what: str) -> None:
     print(f"  psi relative error   M {e['M']:.2%}   T {e['T']:.2%}   W {e['W']:.2%}")
     print(f"  phi relative error   window volume {acc['phi_rel_error_window_volume']:.2%}   "
           f"removed volume {acc['phi_rel_error_removed_volume']:.2%} "
-          f"(phi alone, before the mass balance: {acc['phi_raw_rel_error_removed_volume']:.2%})")
+          f"(phi alone, before the mass balance: {acc['phi_raw_rel_error_removed_volume']:.2%}; "
+          f"the balance with the executed M: "
+          f"{acc['phi_balance_ceiling_rel_error_removed_volume']:.2%})")
     rank = acc["psi_action_rank"]
     print(f"  psi action sense     rank correlation with the executed w'P across the "
           f"actions of a pose {rank['mean']:.2f} (mean of {rank['poses']} poses)")

@@ -284,3 +284,25 @@ def test_psi_ceiling_placement_cuts_psi_windows_from_the_phi_window(tmp_path):
     assert abs(shipped["best_val_loss"] - own["best_val_loss"]) < 1e-4
     assert len({v["best_val_loss"] for v in runs.values()}) == len(runs)
     assert "0.8 m ahead of the dig point to 4.4 m ahead" in r.stdout
+
+
+def test_phi_window_measures_the_balance_against_where_the_soil_leaves(tmp_path):
+    """phi_window: the map loses M / ρ (the simulator conserves soil), a window long enough
+    for every cut holds nearly all of a loading's height change and the balance with an
+    exact ψ is near exact there, and every window's row is printed."""
+    import json
+
+    out = tmp_path / "phi_window.json"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "phi_window.py"), "--piles", "1",
+                        "--json", str(out)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(out.read_text())
+    assert got["conservation_max_m3"] < 1e-5
+    assert got["fresh"]["n"] == 5 and got["dug"]["n"] == 45
+    long = next(k for k in got["dug"] if k.startswith("10.4 m"))
+    shipped = next(k for k in got["dug"] if k.endswith("(shipped)"))
+    for face in ("fresh", "dug"):
+        assert got[face][long]["balance_error"] < 0.02
+        assert got[face][long]["change_outside"] < 0.02
+        assert 0 <= got[face][shipped]["change_outside"] <= 1
+    assert r.stdout.count("\n| ") == 8  # the header, its rule and six windows

@@ -128,6 +128,23 @@ def test_shipped_weights_pass_an_accuracy_floor(model):
     assert max(acc["psi_rel_error"].values()) <= 0.10
     assert acc["phi_rel_error_window_volume"] <= 0.05
     assert acc["phi_rel_error_removed_volume"] <= 0.15
+    # the balance with an exact ψ: the window made to lose the executed M / ρ misses the
+    # volume it really loses by the ceiling figure; on fresh faces hardly at all
+    from wlplan.models.machine import SOIL_DENSITY
+    from wlplan.models.mass_balance import balance_removal
+    from wlplan.models.training import relative_error
+    from wlplan.models.window import PHI_WINDOW
+
+    area = PHI_WINDOW.cell ** 2
+    before, true_after = d["h_phi"], d["h_phi_after"]
+    exact = balance_removal(before, true_after, d["mtw"][:, 0] / SOIL_DENSITY,
+                            cell=PHI_WINDOW.cell)
+    rem_true = (before - true_after).sum((1, 2)) * area
+    missed = relative_error((before - exact).sum((1, 2)) * area, rem_true)
+    assert abs(acc["phi_balance_ceiling_rel_error_removed_volume"] - missed) < 0.01
+    fresh = d["step"] == 0
+    assert fresh.any() and relative_error(d["mtw"][fresh, 0] / SOIL_DENSITY,
+                                          rem_true[fresh]) < 0.02
 
 
 def test_split_is_by_pile():
