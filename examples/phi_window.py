@@ -1,6 +1,7 @@
 """Where a loading changes the pile, against Φ's window (docs/world-model.md, "Φ–ψ mass balance")
 
     python examples/phi_window.py [--piles 30] [--first 2000000] [--json F]
+    python examples/phi_window.py --train [--samples 10000] [--epochs 10] [--out DIR]
 
 The world model's mass balance (models.mass_balance) makes Φ's window lose ψ's M / ρ.
 That is exact only where all the soil the bucket takes, and all the spill it leaves,
@@ -21,6 +22,16 @@ one long window that holds every cut (10.4 m at 0.2 m, 3.0 m behind to 7.4 m ahe
 Fresh faces (the pile's first loading) and dug faces (any later one) apart. The
 pile-wide loss equals M / ρ to float rounding (the simulator conserves soil; printed as a
 check). One table on stdout, with ``--json F`` the same as JSON.
+
+With ``--train`` it trains the world model instead with Φ's window at the shipped
+placement and at the placement that starts at the dig point (``TRAIN_BACKS``), on equal
+budgets: for each, ``wlplan dataset --samples N --seed 0`` and ``wlplan train
+--epochs-phi E`` as the shipped pipeline runs them, in a process of its own whose
+``models.window.PHI_WINDOW`` is moved (the same loadings, poses and actions, so the same
+ψ; only the Φ windows differ). Each is then measured on its own test piles (Φ's
+figures of the model card, each against its own window) and, pile-wide, in eval-model's
+open-loop rollout beside the simulator on eight fresh piles (1,000,900–1,000,907, 15
+loadings): the mean |Δh| over the changed cells and the cumulative removed soil.
 """
 
 from __future__ import annotations
@@ -100,14 +111,115 @@ def table(rows: list[tuple]) -> dict:
     return out
 
 
+TRAIN_BACKS = (0.8, 0.0)  # --train: m of Φ's window behind the dig point (shipped, moved)
+ROLLOUT_PILES = range(1_000_900, 1_000_908)
+
+
+def _move_phi_window(back: float):
+    """Move Φ's window in this process: ``models.window.PHI_WINDOW`` and every wlplan
+    module's name for it (and the window functions' defaults) start ``back`` m behind
+    the dig point. Processes forked from this one (the dataset's workers) inherit it."""
+    import wlplan.engine.commands.eval_model  # noqa: F401 - the modules that name it
+    import wlplan.models.dataset  # noqa: F401
+    import wlplan.models.neural  # noqa: F401
+    import wlplan.models.training  # noqa: F401
+    import wlplan.models.window as W
+
+    old = W.PHI_WINDOW
+    new = W.WindowSpec(n=old.n, side=old.side, back=back)
+    for name, mod in list(sys.modules.items()):
+        if name.startswith("wlplan") and getattr(mod, "PHI_WINDOW", None) is old:
+            mod.PHI_WINDOW = new
+    for fn in (W.replace, W.replace_heights, W.footprint):
+        fn.__defaults__ = tuple(new if d is old else d for d in fn.__defaults__)
+
+
+def train_one(back: float, samples: int, epochs: int, out: Path) -> dict:
+    """Dataset, training and figures of the world model with Φ's window ``back`` m behind
+    the dig point (call in a fresh process: it moves the window for good)."""
+    import torch
+    from wlplan.engine.commands.eval_model import _test_split, rollout
+    from wlplan.models import dataset, training
+    from wlplan.models.neural import NeuralWorldModel
+
+    _move_phi_window(back)
+    out.mkdir(parents=True, exist_ok=True)
+    data, weights = out / "data.zarr", out / "weights"
+    dataset.generate(data, dataset.DatasetSpec(samples=samples, seed=0), progress=False)
+    training.train(training.TrainConfig(data=str(data), out=str(weights), epochs_phi=epochs),
+                   log=lambda line: None)
+    torch.set_num_threads(2)
+    model = NeuralWorldModel.load(weights)
+    acc = training.accuracy(model.phi, model.psi, _test_split(data, weights))
+    runs = []
+    for k, seed in enumerate(ROLLOUT_PILES):
+        steps = rollout(model, seed, steps=15, rng_seed=k)["steps"]
+        runs.append({"mae_cm": float(np.mean([s["mae_cm"] for s in steps])),
+                     "removed_error": (steps[-1]["removed_model_m3"] - steps[-1]["removed_sim_m3"])
+                     / steps[-1]["removed_sim_m3"]})
+    return {"back": back, "psi_M": acc["psi_rel_error"]["M"],
+            **{k: acc[k] for k in ("phi_rel_error_removed_volume",
+                                   "phi_raw_rel_error_removed_volume",
+                                   "phi_balance_ceiling_rel_error_removed_volume",
+                                   "phi_cell_mae_changed_m", "phi_rel_error_window_volume")},
+            "rollout": runs}
+
+
+def _train(args) -> int:
+    import subprocess
+
+    runs = []
+    for back in TRAIN_BACKS:  # each in a process of its own: the window is a module constant
+        proc = subprocess.run([sys.executable, __file__, "--train-one", str(back), "--samples",
+                               str(args.samples), "--epochs", str(args.epochs), "--out",
+                               str(args.out / f"back-{back}")],
+                              capture_output=True, text=True, check=False)
+        if proc.returncode != 0:
+            print(proc.stderr[-3000:], file=sys.stderr)
+            return 1
+        runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    print(f"{args.samples:,} loadings, φ trained {args.epochs} epochs, each Φ window on its own "
+          f"test piles; rollouts on {len(ROLLOUT_PILES)} fresh piles, 15 loadings")
+    print("| Φ's window | ψ: M | φ alone: removed volume | Φ (balanced): removed volume | "
+          "the balance with an exact ψ | Φ: changed-cell MAE | rollout: mean \\|Δh\\| "
+          "on changed cells | rollout: cumulative removed soil, mean \\|error\\| |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in runs:
+        b = r["back"]
+        name = f"{b:.1f} m behind to {5.2 - b:.1f} m ahead" + (" (shipped)" if b == 0.8 else "")
+        ro = r["rollout"]
+        print(f"| {name} | {r['psi_M']:.2%} | {r['phi_raw_rel_error_removed_volume']:.1%} | "
+              f"{r['phi_rel_error_removed_volume']:.1%} | "
+              f"{r['phi_balance_ceiling_rel_error_removed_volume']:.1%} | "
+              f"{r['phi_cell_mae_changed_m'] * 100:.2f} cm | "
+              f"{np.mean([x['mae_cm'] for x in ro]):.2f} cm | "
+              f"{np.mean([abs(x['removed_error']) for x in ro]):.1%} |")
+    if args.json:
+        args.json.write_text(json.dumps(runs, indent=1))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--piles", type=int, default=30)
     ap.add_argument("--first", type=int, default=2_000_000, help="first pile seed")
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--train", action="store_true",
+                    help="train the world model with Φ's window shipped and moved, and compare")
+    ap.add_argument("--train-one", type=float, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--samples", type=int, default=10_000, help="--train: loadings per dataset")
+    ap.add_argument("--epochs", type=int, default=10, help="--train: φ's epochs")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/phi_window"),
+                    help="--train: where the datasets and weights go")
     args = ap.parse_args(argv)
-    if args.piles < 1:
-        ap.error("--piles must be at least 1")
+    if args.piles < 1 or args.samples < 150 or args.epochs < 1:
+        ap.error("--piles must be at least 1, --samples at least 150 (three piles) and "
+                 "--epochs at least 1")
+    if args.train_one is not None:
+        print(json.dumps(train_one(args.train_one, args.samples, args.epochs, args.out)))
+        return 0
+    if args.train:
+        return _train(args)
     seeds = range(args.first, args.first + args.piles)
     with ProcessPoolExecutor(2) as ex:  # one core each
         rows = [row for pile in ex.map(_pile, seeds) for row in pile]

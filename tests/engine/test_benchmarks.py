@@ -306,3 +306,28 @@ def test_phi_window_measures_the_balance_against_where_the_soil_leaves(tmp_path)
         assert got[face][long]["change_outside"] < 0.02
         assert 0 <= got[face][shipped]["change_outside"] <= 1
     assert r.stdout.count("\n| ") == 8  # the header, its rule and six windows
+
+
+def test_phi_window_train_moves_only_the_phi_window(tmp_path):
+    """phi_window --train: each placement's dataset holds the same loadings (so the same ψ
+    windows and outcomes) with Φ's windows cut at its own placement, and both are printed."""
+    import json
+
+    import numpy as np
+    from wlplan.models.dataset import load
+
+    out = tmp_path / "train.json"
+    r = subprocess.run([sys.executable, str(ROOT / "examples" / "phi_window.py"), "--train",
+                        "--samples", "150", "--epochs", "1", "--out", str(tmp_path),
+                        "--json", str(out)], capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stderr
+    shipped, moved = (load(tmp_path / f"back-{b}" / "data.zarr") for b in (0.8, 0.0))
+    for k in ("h_psi", "a_load", "mtw", "pile", "step"):
+        assert np.array_equal(shipped[k], moved[k]), k
+    # 0.8 m forward is 8 rows: the moved window's first rows are the shipped one's 9th on
+    assert np.abs(moved["h_phi"][:, :44] - shipped["h_phi"][:, 8:]).max() < 1e-5
+    assert not np.allclose(moved["h_phi"], shipped["h_phi"])
+    runs = json.loads(out.read_text())
+    assert [run["back"] for run in runs] == [0.8, 0.0] and runs[0]["psi_M"] == runs[1]["psi_M"]
+    assert all(len(run["rollout"]) == 8 for run in runs)
+    assert "0.0 m behind to 5.2 m ahead" in r.stdout and "(shipped)" in r.stdout
