@@ -1,7 +1,8 @@
 """Where a loading changes the pile, against Φ's window (docs/world-model.md, "Φ–ψ mass balance")
 
     python examples/phi_window.py [--piles 30] [--first 2000000] [--json F]
-    python examples/phi_window.py --train [--samples 10000] [--epochs 10] [--out DIR]
+    python examples/phi_window.py --train [--backs 0.8 0.0] [--samples 10000] [--epochs 10]
+                                  [--out DIR]
 
 The world model's mass balance (models.mass_balance) makes Φ's window lose ψ's M / ρ.
 That is exact only where all the soil the bucket takes, and all the spill it leaves,
@@ -23,15 +24,16 @@ Fresh faces (the pile's first loading) and dug faces (any later one) apart. The
 pile-wide loss equals M / ρ to float rounding (the simulator conserves soil; printed as a
 check). One table on stdout, with ``--json F`` the same as JSON.
 
-With ``--train`` it trains the world model instead with Φ's window at the shipped
-placement and at the placement that starts at the dig point (``TRAIN_BACKS``), on equal
-budgets: for each, ``wlplan dataset --samples N --seed 0`` and ``wlplan train
---epochs-phi E`` as the shipped pipeline runs them, in a process of its own whose
-``models.window.PHI_WINDOW`` is moved (the same loadings, poses and actions, so the same
-ψ; only the Φ windows differ). Each is then measured on its own test piles (Φ's
-figures of the model card, each against its own window) and, pile-wide, in eval-model's
-open-loop rollout beside the simulator on eight fresh piles (1,000,900–1,000,907, 15
-loadings): the mean |Δh| over the changed cells and the cumulative removed soil.
+With ``--train`` it trains the world model instead with Φ's window at each of
+``--backs`` (m behind the dig point; default the shipped 0.8 m and 0.0 m, the window
+that starts at the dig point), on equal budgets: for each, ``wlplan dataset --samples
+N --seed 0`` and ``wlplan train --epochs-phi E`` as the shipped pipeline runs them, in
+a process of its own whose ``models.window.PHI_WINDOW`` is moved (the same loadings,
+poses and actions, so the same ψ; only the Φ windows differ). Each is then measured
+on its own test piles (Φ's figures of the model card, each against its own window)
+and, pile-wide, in eval-model's open-loop rollout beside the simulator on eight fresh
+piles (1,000,900–1,000,907, 15 loadings): the mean |Δh| over the changed cells and
+the cumulative removed soil.
 """
 
 from __future__ import annotations
@@ -146,8 +148,9 @@ def train_one(back: float, samples: int, epochs: int, out: Path) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     data, weights = out / "data.zarr", out / "weights"
     dataset.generate(data, dataset.DatasetSpec(samples=samples, seed=0), progress=False)
-    training.train(training.TrainConfig(data=str(data), out=str(weights), epochs_phi=epochs),
-                   log=lambda line: None)
+    if not (weights / "world_model.json").exists():  # a rerun keeps what it trained
+        training.train(training.TrainConfig(data=str(data), out=str(weights),
+                                            epochs_phi=epochs), log=lambda line: None)
     torch.set_num_threads(2)
     model = NeuralWorldModel.load(weights)
     acc = training.accuracy(model.phi, model.psi, _test_split(data, weights))
@@ -169,10 +172,11 @@ def _train(args) -> int:
     import subprocess
 
     runs = []
-    for back in TRAIN_BACKS:  # each in a process of its own: the window is a module constant
+    for back in args.backs:  # each in a process of its own: the window is a module constant
+        folder = args.out / f"back-{back}-{args.samples}-{args.epochs}"
         proc = subprocess.run([sys.executable, __file__, "--train-one", str(back), "--samples",
                                str(args.samples), "--epochs", str(args.epochs), "--out",
-                               str(args.out / f"back-{back}")],
+                               str(folder)],
                               capture_output=True, text=True, check=False)
         if proc.returncode != 0:
             print(proc.stderr[-3000:], file=sys.stderr)
@@ -186,7 +190,8 @@ def _train(args) -> int:
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in runs:
         b = r["back"]
-        name = f"{b:.1f} m behind to {5.2 - b:.1f} m ahead" + (" (shipped)" if b == 0.8 else "")
+        name = (f"{b:.1f} m behind" if b >= 0 else f"{-b:.1f} m ahead") + \
+            f" to {5.2 - b:.1f} m ahead" + (" (shipped)" if b == 0.8 else "")
         ro = r["rollout"]
         print(f"| {name} | {r['psi_M']:.2%} | {r['phi_raw_rel_error_removed_volume']:.1%} | "
               f"{r['phi_rel_error_removed_volume']:.1%} | "
@@ -206,6 +211,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--train", action="store_true",
                     help="train the world model with Φ's window shipped and moved, and compare")
+    ap.add_argument("--backs", type=float, nargs="+", default=list(TRAIN_BACKS),
+                    help="--train: m of Φ's window behind the dig point, one model each")
     ap.add_argument("--train-one", type=float, default=None, help=argparse.SUPPRESS)
     ap.add_argument("--samples", type=int, default=10_000, help="--train: loadings per dataset")
     ap.add_argument("--epochs", type=int, default=10, help="--train: φ's epochs")
@@ -215,6 +222,8 @@ def main(argv=None) -> int:
     if args.piles < 1 or args.samples < 150 or args.epochs < 1:
         ap.error("--piles must be at least 1, --samples at least 150 (three piles) and "
                  "--epochs at least 1")
+    if not all(-0.8 <= b <= 0.8 for b in args.backs):  # a window the rollouts' map holds
+        ap.error("--backs must lie in [-0.8, 0.8] m")
     if args.train_one is not None:
         print(json.dumps(train_one(args.train_one, args.samples, args.epochs, args.out)))
         return 0

@@ -321,7 +321,7 @@ def test_phi_window_train_moves_only_the_phi_window(tmp_path):
                         "--samples", "150", "--epochs", "1", "--out", str(tmp_path),
                         "--json", str(out)], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
-    shipped, moved = (load(tmp_path / f"back-{b}" / "data.zarr") for b in (0.8, 0.0))
+    shipped, moved = (load(tmp_path / f"back-{b}-150-1" / "data.zarr") for b in (0.8, 0.0))
     for k in ("h_psi", "a_load", "mtw", "pile", "step"):
         assert np.array_equal(shipped[k], moved[k]), k
     # 0.8 m forward is 8 rows: the moved window's first rows are the shipped one's 9th on
