@@ -67,9 +67,11 @@ def _pile(seed: int) -> list[tuple]:
     from wlplan.models.window import WindowSpec, cutout
 
     specs = [WindowSpec(**w) for _, w in WINDOWS]
-    rows = []
+    rows, xy = [], None
     for step, hf, pose, _acts, results in random_poses(seed, rng_seed=0, chain=30, poses=10,
                                                       actions=5):
+        if xy is None:  # the map's cell centres, the same for every loading of the pile
+            xy = np.meshgrid(*hf.cell_centres())
         for r in results:
             after = r.heightfield
             dz = np.abs(after.z.astype(np.float64) - hf.z)
@@ -77,15 +79,16 @@ def _pile(seed: int) -> list[tuple]:
             for spec in specs:
                 loss = float((cutout(hf, pose, spec).astype(np.float64)
                               - cutout(after, pose, spec)).sum() * spec.cell**2)
-                inside = _inside(hf, pose, spec)
+                inside = _inside(xy, pose, spec)
                 per.append((loss, float(dz[~inside].sum() / max(dz.sum(), 1e-12))))
             rows.append((step, r.mass, r.volume_before - r.volume_after, per))
     return rows
 
 
-def _inside(hf, pose, spec) -> np.ndarray:
-    """[ny, nx] bool: the map cells whose centres lie inside ``spec``'s window at ``pose``."""
-    x, y = np.meshgrid(*hf.cell_centres())
+def _inside(xy, pose, spec) -> np.ndarray:
+    """[ny, nx] bool: the map cells whose centres ``xy`` ([ny, nx] x and y, m) lie inside
+    ``spec``'s window at ``pose``."""
+    x, y = xy
     c, s = np.cos(pose[2]), np.sin(pose[2])
     u = (x - pose[0]) * c + (y - pose[1]) * s
     v = -(x - pose[0]) * s + (y - pose[1]) * c

@@ -285,12 +285,26 @@ def test_plans_executed_and_drawn_on_the_workers_are_the_drivers(tmp_path, ray_t
         assert [c.executed for c in rec.cycles] == [c.executed for c in here[label].cycles]
 
 
+def _aside_call(serial) -> tuple:
+    """finish's arguments after the model and the V-turn table, for JOB's first search."""
+    spec = parse_job(JOB).searches[0]
+    return (spec.pile.load(), spec, serial[spec.label], None, {}, False)
+
+
+def _hand_over(side, label: str, table, call: tuple) -> None:
+    """Send search ``label`` to the aside ``side`` and wait until its process has it."""
+    import time
+
+    side.send(label, table, call)
+    t0 = time.monotonic()
+    while label in side.queued and time.monotonic() - t0 < 120:
+        time.sleep(0.05)
+
+
 def test_an_aside_process_finishes_what_this_process_plans_the_same(tmp_path, serial, table):
     """run_job(aside=True): each search planned here is executed and drawn in a second
     process once planned, or taken back here where that process has not started on it:
     the same records and PNG bytes as without the aside."""
-    import time
-
     from wlplan.engine.finish import Aside, finish
     from wlplan.models.errors import InputError
 
@@ -309,14 +323,10 @@ def test_an_aside_process_finishes_what_this_process_plans_the_same(tmp_path, se
     assert not (tmp_path / "no").exists()
 
     # the aside alone: an answer from its process, then one computed here once it died
-    spec = parse_job(JOB).searches[0]
-    call = (spec.pile.load(), spec, serial[spec.label], None, {}, False)
+    call = _aside_call(serial)
     side = Aside()
     try:
-        side.send("a", table, call)
-        t0 = time.monotonic()
-        while "a" in side.queued and time.monotonic() - t0 < 120:
-            time.sleep(0.05)
+        _hand_over(side, "a", table, call)
         fin = side.take("a")
         assert side.answered == 1 and len(fin.executed) == 2
 
@@ -337,18 +347,12 @@ def test_an_aside_that_answered_everything_is_ended_at_close(serial, table):
     """Aside.close: a process with no search left in it is ended (SIGTERM), not waited for
     through its interpreter's exit, and it is gone when close returns."""
     import signal
-    import time
 
     from wlplan.engine.finish import Aside
 
-    spec = parse_job(JOB).searches[0]
-    call = (spec.pile.load(), spec, serial[spec.label], None, {}, False)
     side = Aside()
     try:
-        side.send("a", table, call)
-        t0 = time.monotonic()
-        while "a" in side.queued and time.monotonic() - t0 < 120:
-            time.sleep(0.05)
+        _hand_over(side, "a", table, _aside_call(serial))
         side.take("a")
         processes = list(side._pool._processes.values())
     finally:
