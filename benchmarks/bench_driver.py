@@ -32,11 +32,21 @@ Checks (the script exits 1 if one fails): every search's plan equals the baselin
 from __future__ import annotations
 
 import argparse
+import sys
 from contextlib import nullcontext
 from pathlib import Path
 
 from _baseline import add_arguments, baseline_path, baseline_weights, run_protocol
 from _machine import machine_line
+
+# The windows a revision's code cuts (stdin: nothing): every revision has these names.
+_WINDOWS = r'''
+import json
+import wlplan.models.window as W
+print(json.dumps({k: [getattr(W, k).n, getattr(W, k).side, getattr(W, k).back]
+                  for k in ("PHI_WINDOW", "PSI_WINDOW")}))
+'''
+
 
 # The protocol, run in a fresh process by this code and by the baseline's (stdin: the
 # job and the worker count; stdout: one JSON line). It uses only what every revision
@@ -224,6 +234,13 @@ def main(argv=None) -> int:
     mine, base = [], []
     with baseline_path(args.baseline) if args.baseline else nullcontext() as base_path:
         if base_path:  # the baseline's model through this code
+            theirs, ours = (run_protocol(_WINDOWS, {}, pythonpath=p) for p in (base_path, None))
+            if theirs != ours:
+                print(f"bench_driver: baseline {args.baseline} cuts the model windows {theirs}, "
+                      f"this code {ours}: its weights cannot plan through this code's "
+                      "workers; choose a baseline that cuts this code's windows",
+                      file=sys.stderr)
+                return 2
             spec["weights"] = str(baseline_weights(base_path))
         for _ in range(args.repeat):
             mine.append(run_once(spec))

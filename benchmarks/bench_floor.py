@@ -19,7 +19,8 @@
    decisions (dig poses within 1e-6, actions within 1e-5), and the ratio is at
    most 0.5 (the goal of the engine-speed issue). Where REV ships other weights
    (a world-model change), a third run times this code with REV's weights: the
-   decisions check is on that run (the code plans as REV did with REV's model),
+   decisions check is on that run (the code plans as REV did with REV's model,
+   cutting REV's windows where REV places them elsewhere),
    its ratio is printed as the code's part, and the line says how many piles'
    plans this model changes.
 2. For ``--pile``, in this process with timers on the functions that do the
@@ -74,12 +75,26 @@ from wlplan.engine.search import plan
 from wlplan.models.candidates import Settings
 from wlplan.models.pile import reference_pile
 from wlplan.models.vturn_table import VTurnTable
+import wlplan.models.window as W
 spec = json.load(sys.stdin)
 torch.set_num_threads(1)
-model = load_model("neural")
+if spec.get("windows"):  # the windows another revision's weights were trained on
+    import wlplan.engine.evaluators, wlplan.models.neural  # noqa: F401 - their users
+    for key in ("PHI_WINDOW", "PSI_WINDOW"):
+        old = getattr(W, key)
+        new = W.WindowSpec(*spec["windows"][key])
+        for mod in [m for name, m in sys.modules.items() if name.startswith("wlplan")]:
+            if getattr(mod, key, None) is old:
+                setattr(mod, key, new)
+        for fn in (W.cutout, W.cutouts, W.replace, W.replace_heights, W.footprint):
+            fn.__defaults__ = tuple(new if d is old else d for d in fn.__defaults__)
 if spec.get("weights"):  # another weights folder through this revision's code
     from wlplan.models.neural import NeuralWorldModel
     model = NeuralWorldModel.load(spec["weights"])
+else:
+    model = load_model("neural")
+windows = {k: [getattr(W, k).n, getattr(W, k).side, getattr(W, k).back]
+           for k in ("PHI_WINDOW", "PSI_WINDOW")}
 table = VTurnTable.open_or_build(progress=False)
 def search(seed, horizon):
     ev = BatchedEvaluator(model, table)
@@ -89,7 +104,7 @@ def search(seed, horizon):
                    settings=Settings()), ev)
     return time.perf_counter() - t0, time.process_time() - c0, ev.counters, res
 search(spec["piles"][0], 2)  # warm-up: Numba's cached kernels, torch's first calls
-out = {"model": model.identity, "piles": []}
+out = {"model": model.identity, "windows": windows, "piles": []}
 for seed in spec["piles"]:
     wall, cpu, c, res = search(seed, spec["horizon"])
     cycles = [[*map(float, k.pose), *map(float, k.a_load), *map(float, k.load),
@@ -326,8 +341,10 @@ def main(argv=None) -> int:
             if base_path:
                 base_runs.append(run_timer(spec, pythonpath=base_path))
                 if base_runs[-1]["model"] != model.identity:
+                    # REV's weights through this code, cutting the windows REV cuts
                     weights = str(baseline_weights(base_path))
-                    cross_runs.append(run_timer({**spec, "weights": weights}))
+                    cross_runs.append(run_timer({**spec, "weights": weights,
+                                                 "windows": base_runs[-1]["windows"]}))
     mine = min(runs, key=ms_per_prediction)
     ms = ms_per_prediction(mine)
     computed = sum(p["computed"] for p in mine["piles"])

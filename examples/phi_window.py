@@ -1,7 +1,7 @@
 """Where a loading changes the pile, against Φ's window (docs/world-model.md, "Φ–ψ mass balance")
 
     python examples/phi_window.py [--piles 30] [--first 2000000] [--json F]
-    python examples/phi_window.py --train [--backs 0.8 0.0] [--samples 10000] [--epochs 10]
+    python examples/phi_window.py --train [--backs 0.0 0.8] [--samples 10000] [--epochs 10]
                                   [--out DIR]
 
 The world model's mass balance (models.mass_balance) makes Φ's window lose ψ's M / ρ.
@@ -10,7 +10,7 @@ lie inside the window. This draws loadings as ``wlplan dataset`` does (a chain o
 random loadings per pile, 10 of its poses loaded with the dataset's 5 actions) on
 ``--piles`` piles nobody trained on (seeds from ``--first``), executes each in the
 simulator, and measures, for Φ's 52×52 window over 5.2 m placed at several distances
-along the heading (the shipped one 0.8 m behind the dig point to 4.4 m ahead) and for
+along the heading (the shipped one from the dig point to 5.2 m ahead) and for
 one long window that holds every cut (10.4 m at 0.2 m, 3.0 m behind to 7.4 m ahead):
 
 * what the balance would miss with an exact ψ: the relative error of the executed
@@ -25,15 +25,15 @@ pile-wide loss equals M / ρ to float rounding (the simulator conserves soil; pr
 check). One table on stdout, with ``--json F`` the same as JSON.
 
 With ``--train`` it trains the world model instead with Φ's window at each of
-``--backs`` (m behind the dig point; default the shipped 0.8 m and 0.0 m, the window
-that starts at the dig point), on equal budgets: for each, ``wlplan dataset --samples
-N --seed 0`` and ``wlplan train --epochs-phi E`` as the shipped pipeline runs them, in
-a process of its own whose ``models.window.PHI_WINDOW`` is moved (the same loadings,
-poses and actions, so the same ψ; only the Φ windows differ). Each is then measured
-on its own test piles (Φ's figures of the model card, each against its own window)
-and, pile-wide, in eval-model's open-loop rollout beside the simulator on eight fresh
-piles (1,000,900–1,000,907, 15 loadings): the mean |Δh| over the changed cells and
-the cumulative removed soil.
+``--backs`` (m behind the dig point; default the shipped 0.0 m, the window that starts
+at the dig point, and 0.8 m, the one that holds the spill), on equal budgets: for each,
+``wlplan dataset --samples N --seed 0`` and ``wlplan train --epochs-phi E`` as the
+shipped pipeline runs them, in a process of its own whose ``models.window.PHI_WINDOW``
+is moved (the same loadings, poses and actions, so the same ψ; only the Φ windows
+differ). Each is then measured on its own test piles (Φ's figures of the model card,
+each against its own window) and, pile-wide, in eval-model's open-loop rollout beside
+the simulator on eight fresh piles (1,000,900–1,000,907, 15 loadings): the mean |Δh|
+over the changed cells and the cumulative removed soil.
 """
 
 from __future__ import annotations
@@ -51,9 +51,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 # (name, WindowSpec fields): Φ's size (SPEC: 52×52 over 5.2 m) at five placements, then
 # one window long enough for every cut (the auto-dig stops the edge 6 m past the dig point)
 WINDOWS = (
-    ("0.8 m behind to 4.4 m ahead (shipped)", dict(n=52, side=5.2, back=0.8)),
+    ("0.8 m behind to 4.4 m ahead", dict(n=52, side=5.2, back=0.8)),
     ("0.4 m behind to 4.8 m ahead", dict(n=52, side=5.2, back=0.4)),
-    ("0.0 m behind to 5.2 m ahead", dict(n=52, side=5.2, back=0.0)),
+    ("0.0 m behind to 5.2 m ahead (shipped)", dict(n=52, side=5.2, back=0.0)),
     ("0.4 m ahead to 5.6 m ahead", dict(n=52, side=5.2, back=-0.4)),
     ("0.8 m ahead to 6.0 m ahead", dict(n=52, side=5.2, back=-0.8)),
     ("10.4 m at 0.2 m: 3.0 m behind to 7.4 m ahead", dict(n=52, side=10.4, back=3.0)),
@@ -116,7 +116,7 @@ def table(rows: list[tuple]) -> dict:
     return out
 
 
-TRAIN_BACKS = (0.8, 0.0)  # --train: m of Φ's window behind the dig point (shipped, moved)
+TRAIN_BACKS = (0.0, 0.8)  # --train: m of Φ's window behind the dig point (shipped; spill held)
 ROLLOUT_PILES = range(1_000_900, 1_000_908)
 
 
@@ -194,7 +194,7 @@ def _train(args) -> int:
     for r in runs:
         b = r["back"]
         name = (f"{b:.1f} m behind" if b >= 0 else f"{-b:.1f} m ahead") + \
-            f" to {5.2 - b:.1f} m ahead" + (" (shipped)" if b == 0.8 else "")
+            f" to {5.2 - b:.1f} m ahead" + (" (shipped)" if b == 0.0 else "")
         ro = r["rollout"]
         print(f"| {name} | {r['psi_M']:.2%} | {r['phi_raw_rel_error_removed_volume']:.1%} | "
               f"{r['phi_rel_error_removed_volume']:.1%} | "
@@ -213,7 +213,7 @@ def main(argv=None) -> int:
     ap.add_argument("--first", type=int, default=2_000_000, help="first pile seed")
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--train", action="store_true",
-                    help="train the world model with Φ's window shipped and moved, and compare")
+                    help="train the world model with Φ's window at each of --backs, and compare")
     ap.add_argument("--backs", type=float, nargs="+", default=list(TRAIN_BACKS),
                     help="--train: m of Φ's window behind the dig point, one model each")
     ap.add_argument("--train-one", type=float, default=None, help=argparse.SUPPRESS)

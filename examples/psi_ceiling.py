@@ -13,8 +13,8 @@ validation piles' relative errors, fresh faces and dug faces apart (and below th
 table the same on the piles each trained on: how well it fits what it saw):
 
 1. the shipped design: ψ's 36×36 window over 3.6 m;
-2. the same data, ψ fed the wider Φ window (52×52 over 5.2 m, 0.8 m back to
-   4.4 m ahead): how much context beyond ψ's window costs;
+2. the same data, ψ fed the wider Φ window (52×52 over 5.2 m, from the dig point
+   to 5.2 m ahead): how much context beyond ψ's window costs;
 3. a simulator whose ground under the tyres does not matter (firm traction and
    rolling resistance everywhere, no climbing), ψ's window: how much the
    approach ground, which the front tyres cross 2.5 m behind the edge,
@@ -49,10 +49,9 @@ reports each run's errors on the validation, test and training piles: whether ho
 With ``--placement`` it trains ψ as ``--training`` does (the shipped settings) on
 36×36 windows over 3.6 m placed at six distances along the heading, from 0.8 m
 behind the dig point to 0.8 m ahead of it (the shipped 0.6 m behind among them),
-each cut from the dataset's own Φ window (52×52 over 5.2 m, 0.8 m behind to 4.4 m
-ahead, the same 0.1 m cells: a slice of it is the ψ window placed there, to float
-rounding): whether the SPEC's window size, placed elsewhere, sees more of what decides
-a loading.
+each cut from the piles at the dataset's own poses, in its row order (the shipped
+placement's windows are the dataset's ``h_psi``): whether the SPEC's window size,
+placed elsewhere, sees more of what decides a loading.
 
 With ``--capacity`` it trains the shipped ψ and one at the sizes ψ had in model v1
 (16/32/32 encoder channels, a 128-wide head: 91,299 parameters) for ``--epochs``
@@ -242,12 +241,12 @@ TRAINING = {  # --training: wlplan train's ψ fit with one setting changed (Trai
 }
 
 
-def fit_as_trained(path: Path, change: dict, back: float | None = None) -> dict:
+def fit_as_trained(path: Path, change: dict, windows: Path | None = None) -> dict:
     """ψ fitted by ``wlplan train``'s own loop (models.training._fit, one thread) with the
     TrainConfig fields of ``change`` (``weight_decay``: AdamW instead of Adam); its
-    relative errors M / T / W on each split, all, fresh and dug faces. ``back`` (m, a
-    multiple of 0.1 in [-0.8, 0.8]): ψ's 36×36 window starts that far behind the dig point
-    instead, cut from the dataset's Φ window."""
+    relative errors M / T / W on each split, all, fresh and dug faces. ``windows``: an
+    .npy of ψ windows [N, 36, 36] (m) in the dataset's row order (``make_placed``'s) to
+    train on instead of the dataset's own."""
     import torch
     import wlplan.models.training as T
     from wlplan.models.dataset import load
@@ -259,7 +258,7 @@ def fit_as_trained(path: Path, change: dict, back: float | None = None) -> dict:
     d = load(path)
     masks = T.split_by_pile(d["pile"], seed=0, val=0.1, test=0.1)
     cfg = T.TrainConfig(data=str(path), out="-", threads=1, **change)
-    h = torch.from_numpy(d["h_psi"] if back is None else _placed(d["h_phi"], back))
+    h = torch.from_numpy(d["h_psi"] if windows is None else np.load(windows))
     a = torch.from_numpy(d["a_load"])
     y = torch.from_numpy(d["mtw"]).float()
     tr = masks["train"]
@@ -288,16 +287,44 @@ def fit_as_trained(path: Path, change: dict, back: float | None = None) -> dict:
 PLACEMENTS = (0.8, 0.6, 0.2, -0.2, -0.5, -0.8)  # --placement: m of ψ's window behind the dig point
 
 
-def _placed(h_phi: np.ndarray, back: float) -> np.ndarray:
-    """ψ's window [B, 36, 36] starting ``back`` m behind the dig point, sliced from the Φ
-    windows ``h_phi`` [B, 52, 52] (m; both 0.1 m cells, rows along the heading)."""
-    from wlplan.models.window import PHI_WINDOW, PSI_WINDOW
+def _placed_pile(args) -> np.ndarray:
+    """One pile's ψ windows [len(PLACEMENTS), n, 36, 36] (m) at each placement, for the
+    ``n`` samples ``wlplan dataset --seed 0`` draws on it (the same poses, in its order)."""
+    from wlplan.models.dataset import ACTIONS_PER_POSE, CHAIN, random_poses
+    from wlplan.models.window import PSI_WINDOW, WindowSpec, cutout
 
-    r0 = round((PHI_WINDOW.back - back) / PHI_WINDOW.cell)
-    c0 = (PHI_WINDOW.n - PSI_WINDOW.n) // 2
-    if not 0 <= r0 <= PHI_WINDOW.n - PSI_WINDOW.n:
-        raise ValueError(f"a window {back} m behind the dig point is not inside the Φ window")
-    return np.ascontiguousarray(h_phi[:, r0:r0 + PSI_WINDOW.n, c0:c0 + PSI_WINDOW.n])
+    pile, n = args
+    specs = [WindowSpec(PSI_WINDOW.n, PSI_WINDOW.side, back) for back in PLACEMENTS]
+    out = []
+    for _, hf, pose, acts, _ in random_poses(pile, rng_seed=0, chain=CHAIN,
+                                             poses=-(-n // ACTIONS_PER_POSE),
+                                             actions=ACTIONS_PER_POSE):
+        windows = np.stack([cutout(hf, pose, spec) for spec in specs])
+        out.extend([windows] * len(acts))
+    return np.stack(out[:n], axis=1).astype(np.float32)
+
+
+def make_placed(path: Path, samples: int) -> None:
+    """``path``/``{back:+.1f}.npy`` [samples, 36, 36] for each of PLACEMENTS: ψ's window
+    at that placement for each sample of the ``--samples`` dataset, in its row order
+    (cut from the piles on every core; the 0.6 m one is the dataset's own ``h_psi``)."""
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    from wlplan.models.dataset import DatasetSpec
+
+    if path.exists():
+        return
+    spec = DatasetSpec(samples=samples, seed=0)
+    jobs = [(spec.first_pile + e, b - a) for e, (a, b) in
+            ((e, spec.rows(e)) for e in range(spec.episodes))]
+    with ProcessPoolExecutor(os.cpu_count() or 1) as ex:
+        parts = list(ex.map(_placed_pile, jobs))
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.mkdir(parents=True, exist_ok=True)
+    for k, back in enumerate(PLACEMENTS):
+        np.save(tmp / f"{back:+.1f}.npy", np.concatenate([p[k] for p in parts]))
+    tmp.rename(path)
 
 
 def _print_training(runs: dict, args, first: str = "ψ trained with") -> None:
@@ -359,11 +386,14 @@ def main(argv=None) -> int:
     if args.placement:
         from concurrent.futures import ProcessPoolExecutor
 
+        placed = args.out / f"placed-{args.samples}"
+        make_placed(placed, args.samples)
         with ProcessPoolExecutor(2) as ex:  # one core each
             jobs = {(f"{back:.1f} m behind the dig point to {3.6 - back:.1f} m ahead" if back > 0
                      else f"{-back:.1f} m ahead of the dig point to {3.6 - back:.1f} m ahead")
                     + (" (shipped)" if back == 0.6 else ""):
-                    ex.submit(fit_as_trained, base, {}, back) for back in PLACEMENTS}
+                    ex.submit(fit_as_trained, base, {}, placed / f"{back:+.1f}.npy")
+                    for back in PLACEMENTS}
             runs = {k: f.result() for k, f in jobs.items()}
         _print_training(runs, args, first="ψ's window, 36×36 over 3.6 m, from")
         return 0

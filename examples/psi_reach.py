@@ -8,7 +8,7 @@ trained on (seeds from ``--first``), executes each in the simulator with its tra
 and compares the shipped ψ's M with the executed one, grouped by face (fresh: the
 pile's first loading; dug: any later one) and by the edge's reach: the farthest the
 cutting edge travelled past the dig point, m. ψ's window ends 3.0 m ahead of the dig
-point (Φ's 4.4 m); the auto-dig stops the machine at the latest 6 m past it.
+point (Φ's 5.2 m); the auto-dig stops the machine at the latest 6 m past it.
 
 Output: one table on stdout (per group its share of the face's loadings, the
 executed M as mean ± standard deviation, ψ's relative error in M), with
@@ -26,8 +26,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-REACH_BINS = (0.0, 3.0, 4.4, 5.99, 6.01)  # m: inside ψ's window, inside Φ's, beyond, the limit
-BIN_NAMES = ("< 3.0 m (inside ψ's window)", "3.0–4.4 m (inside Φ's)", "4.4–6 m",
+REACH_BINS = (0.0, 3.0, 5.2, 5.99, 6.01)  # m: inside ψ's window, inside Φ's, beyond, the limit
+BIN_NAMES = ("< 3.0 m (inside ψ's window)", "3.0–5.2 m (inside Φ's)", "5.2–6 m",
              "6 m (the auto-dig's limit)")
 
 

@@ -13,7 +13,8 @@ faces. Samples of one pose share (pile, step).
 edge: it runs episodes in worker processes on all cores and writes each into its
 own chunk of a Zarr store, then ticks the episode off in a ``done`` array, so a
 rerun after an interruption only computes the episodes not yet ticked off. The
-store records the simulator's version; :func:`load` refuses another's.
+store records the simulator's version and the windows' sizes and placements;
+:func:`load` refuses a store that differs in either.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from wlplan.models.errors import InputError
 from wlplan.models.listup import listup
 from wlplan.models.pile import reference_pile
 from wlplan.models.simulator import A_LOAD_INITIAL, SIM_VERSION, simulate
-from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout
+from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutout, windows_record
 
 CHAIN = 30  # loadings per pile episode: poses on faces dug by 0–29 earlier loadings
 ACTIONS_PER_POSE = 5  # initial guess, two within ±NEAR of it, the rest uniform
@@ -94,7 +95,7 @@ class DatasetSpec:
         """The store attributes that identify this dataset."""
         return {"samples": self.samples, "seed": self.seed, "first_pile": self.first_pile,
                 "per_pile": self.per_pile, "actions": self.actions, "chain": self.chain,
-                "simulator": SIM_VERSION}
+                "simulator": SIM_VERSION, "windows": windows_record()}
 
 
 def pose_actions(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -386,6 +387,10 @@ def load(path) -> dict:
     if made != SIM_VERSION:
         raise InputError(f"{path} was made with simulator {made or 'sim-1'}, this is "
                          f"{SIM_VERSION}: regenerate it with `wlplan dataset`")
+    made = g.attrs.get("windows")
+    if made != windows_record():
+        raise InputError(f"{path} holds windows {made or 'of an earlier placement'}, this "
+                         f"model's are {windows_record()}: regenerate it with `wlplan dataset`")
     _check_arrays(g, path)
     done = _read(g["done"], path, "done")
     if not done.all():

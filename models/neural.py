@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from wlplan.models.errors import InputError
 from wlplan.models.heightfield import Heightfield
 from wlplan.models.machine import SOIL_DENSITY
 from wlplan.models.mass_balance import balance_removal
@@ -37,7 +38,14 @@ from wlplan.models.optimal_action import (
 from wlplan.models.repose import relax
 from wlplan.models.scenario import NORMALISATION, WEIGHTS, Normalisation
 from wlplan.models.training import load_networks
-from wlplan.models.window import PHI_WINDOW, PSI_WINDOW, cutouts, footprint, replace_heights
+from wlplan.models.window import (
+    PHI_WINDOW,
+    PSI_WINDOW,
+    cutouts,
+    footprint,
+    replace_heights,
+    windows_record,
+)
 from wlplan.models.world_model import LoadPrediction, check_batch
 
 
@@ -64,9 +72,17 @@ class NeuralWorldModel:
 
     @classmethod
     def load(cls, folder=None, *, eta: float = ETA) -> NeuralWorldModel:
-        """The model in ``folder`` (default: the shipped ``models/weights``)."""
+        """The model in ``folder`` (default: the shipped ``models/weights``); weights whose
+        training data records other window sizes or placements than this code cuts are
+        refused (an InputError)."""
         folder = Path(WEIGHTS_DIR if folder is None else folder)
-        phi, psi, _ = load_networks(folder)
+        phi, psi, cfg = load_networks(folder)
+        report = cfg.get("report")
+        data = report.get("dataset") if isinstance(report, dict) else None
+        trained = data.get("windows") if isinstance(data, dict) else None
+        if trained is not None and trained != windows_record():
+            raise InputError(f"{folder}: trained on windows {trained}, this model cuts "
+                             f"{windows_record()}: retrain it with `wlplan train`")
         return cls(phi, psi, identity=model_identity(folder, eta=eta), eta=eta)
 
     @property

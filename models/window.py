@@ -7,12 +7,14 @@ local ``u = -back + (i + 0.5)·cell`` (forward) and ``v = -side/2 + (j + 0.5)·c
 
 Where the dig point sits:
 
-* Φ window (52×52 over 5.2 m): ``back = 0.8 m``, so the dig point is on the
-  boundary between rows 7 and 8, and between columns 25 and 26 (centred
-  across). The window reaches 4.4 m into the pile: the bucket's cut into a
-  fresh face (the edge travels 3.0–4.4 m there; on a dug face the auto-dig
-  crowds up to its 6 m limit) and the slope that settles into it, and 0.8 m
-  back over the apron the spill leaves in front of the face.
+* Φ window (52×52 over 5.2 m): ``back = 0``, so the dig point is on the
+  window's back edge (row 0's rear boundary), between columns 25 and 26
+  (centred across). The window reaches 5.2 m into the pile: the bucket's cut
+  into a fresh face (the edge travels 3.0–4.4 m there; on a dug face the
+  auto-dig crowds up to its 6 m limit) and the slope that settles into it.
+  The spill in front of the face falls outside it, and with it the share of
+  a loading's change that no window this size can hold both ends of
+  (docs/world-model.md, "Where Φ's window sits").
 * ψ window (36×36 over 3.6 m): ``back = 0.6 m``, the dig point between rows 5
   and 6 and between columns 17 and 18; the window reaches 3.0 m ahead, into
   the face the bucket meets (docs/world-model.md, "What limits ψ", on where
@@ -42,8 +44,15 @@ class WindowSpec:
         return self.side / self.n
 
 
-PHI_WINDOW = WindowSpec(n=52, side=5.2, back=0.8)  # pile-state predictor Φ
+PHI_WINDOW = WindowSpec(n=52, side=5.2, back=0.0)  # pile-state predictor Φ
 PSI_WINDOW = WindowSpec(n=36, side=3.6, back=0.6)  # performance predictor ψ
+
+
+def windows_record() -> dict:
+    """Each model window's cells per side, side (m) and metres behind the dig point, as a
+    dataset store and the weights trained on it record them."""
+    return {name: [spec.n, spec.side, spec.back]
+            for name, spec in (("phi", PHI_WINDOW), ("psi", PSI_WINDOW))}
 
 
 def _local_to_pixel(hf: Heightfield, pose, spec: WindowSpec) -> np.ndarray:

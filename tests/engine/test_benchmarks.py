@@ -253,10 +253,10 @@ def test_psi_ceiling_training_fits_psi_as_wlplan_train_does(tmp_path):
     assert abs(shipped["best_val_loss"] - report["fit"]["psi"]["best_val_loss"]) < 1e-6
 
 
-def test_psi_ceiling_placement_cuts_psi_windows_from_the_phi_window(tmp_path):
-    """psi_ceiling --placement: the slice 0.6 m behind the dig point is the stored ψ window
-    (to float rounding), so its fit is the shipped one's; a window that leaves the Φ window
-    is refused, and every placement is printed."""
+def test_psi_ceiling_placement_cuts_psi_windows_at_the_dataset_poses(tmp_path):
+    """psi_ceiling --placement: the windows cut 0.6 m behind the dig point are the stored ψ
+    windows, row for row, so its fit is the shipped one's; the other placements differ,
+    and every placement is printed."""
     import importlib.util
     import json
 
@@ -273,15 +273,16 @@ def test_psi_ceiling_placement_cuts_psi_windows_from_the_phi_window(tmp_path):
     ceiling = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(ceiling)
     d = load(tmp_path / "shipped-150.zarr")
-    assert np.abs(ceiling._placed(d["h_phi"], 0.6) - d["h_psi"]).max() < 1e-6
-    assert not np.allclose(ceiling._placed(d["h_phi"], 0.2), d["h_psi"])
-    with pytest.raises(ValueError, match="not inside the Φ window"):
-        ceiling._placed(d["h_phi"], 1.0)
+    placed = {back: np.load(tmp_path / "placed-150" / f"{back:+.1f}.npy")
+              for back in ceiling.PLACEMENTS}
+    assert np.array_equal(placed[0.6], d["h_psi"])
+    assert all(v.shape == d["h_psi"].shape for v in placed.values())
+    assert not np.allclose(placed[0.2], d["h_psi"])
     runs = json.loads(out.read_text())
     assert len(runs) == len(ceiling.PLACEMENTS) and sum("(shipped)" in k for k in runs) == 1
     shipped = next(v for k, v in runs.items() if "(shipped)" in k)
     own = ceiling.fit_as_trained(tmp_path / "shipped-150.zarr", {})
-    assert abs(shipped["best_val_loss"] - own["best_val_loss"]) < 1e-4
+    assert abs(shipped["best_val_loss"] - own["best_val_loss"]) < 1e-6
     assert len({v["best_val_loss"] for v in runs.values()}) == len(runs)
     assert "0.8 m ahead of the dig point to 4.4 m ahead" in r.stdout
 
@@ -314,20 +315,27 @@ def test_phi_window_train_moves_only_the_phi_window(tmp_path):
     import json
 
     import numpy as np
+    import zarr
     from wlplan.models.dataset import load
+    from wlplan.models.errors import InputError
 
     out = tmp_path / "train.json"
     r = subprocess.run([sys.executable, str(ROOT / "examples" / "phi_window.py"), "--train",
                         "--samples", "150", "--epochs", "1", "--out", str(tmp_path),
                         "--json", str(out)], capture_output=True, text=True, timeout=900)
     assert r.returncode == 0, r.stderr
-    shipped, moved = (load(tmp_path / f"back-{b}-150-1" / "data.zarr") for b in (0.8, 0.0))
+    shipped = load(tmp_path / "back-0.0-150-1" / "data.zarr")
+    with pytest.raises(InputError, match="holds windows"):  # cut at another Φ window
+        load(tmp_path / "back-0.8-150-1" / "data.zarr")
+    g = zarr.open_group(str(tmp_path / "back-0.8-150-1" / "data.zarr"), mode="r")
+    back = {k: np.asarray(g[k][...]) for k in shipped}
     for k in ("h_psi", "a_load", "mtw", "pile", "step"):
-        assert np.array_equal(shipped[k], moved[k]), k
-    # 0.8 m forward is 8 rows: the moved window's first rows are the shipped one's 9th on
-    assert np.abs(moved["h_phi"][:, :44] - shipped["h_phi"][:, 8:]).max() < 1e-5
-    assert not np.allclose(moved["h_phi"], shipped["h_phi"])
+        assert np.array_equal(shipped[k], back[k]), k
+    # 0.8 m back is 8 rows: the shipped window's first rows are the other one's 9th on
+    assert np.abs(shipped["h_phi"][:, :44] - back["h_phi"][:, 8:]).max() < 1e-5
+    assert not np.allclose(shipped["h_phi"], back["h_phi"])
     runs = json.loads(out.read_text())
-    assert [run["back"] for run in runs] == [0.8, 0.0] and runs[0]["psi_M"] == runs[1]["psi_M"]
+    assert [run["back"] for run in runs] == [0.0, 0.8] and runs[0]["psi_M"] == runs[1]["psi_M"]
     assert all(len(run["rollout"]) == 8 for run in runs)
-    assert "0.0 m behind to 5.2 m ahead" in r.stdout and "(shipped)" in r.stdout
+    assert "0.0 m behind to 5.2 m ahead (shipped)" in r.stdout
+    assert "0.8 m behind to 4.4 m ahead |" in r.stdout

@@ -183,3 +183,23 @@ def test_workers_are_capped_by_the_work_and_bounded(tmp_path, monkeypatch):
         generate(tmp_path / "x.zarr", spec, workers=4 * (os.cpu_count() or 1) + 1,
                  progress=False)
     assert not (tmp_path / "x.zarr").exists()
+
+
+@pytest.mark.parametrize("windows", [None, {"phi": [52, 5.2, 0.8], "psi": [36, 3.6, 0.6]}],
+                         ids=["unrecorded", "phi window elsewhere"])
+def test_a_store_cut_at_other_windows_is_refused_and_left(copy, windows):
+    import zarr
+
+    g = zarr.open_group(str(copy), mode="a")
+    if windows is None:
+        del g.attrs["windows"]
+    else:
+        g.attrs["windows"] = windows
+    before = _snapshot(copy)
+    with pytest.raises(InputError, match="regenerate it with `wlplan dataset`") as exc:
+        load(copy)
+    assert str(copy) in str(exc.value) and "\n" not in str(exc.value)
+    assert ("of an earlier placement" if windows is None else "0.8") in str(exc.value)
+    with pytest.raises(InputError, match="holds a different dataset"):
+        generate(copy, SPEC, workers=1, progress=False)
+    assert _snapshot(copy) == before

@@ -129,7 +129,8 @@ def test_shipped_weights_pass_an_accuracy_floor(model):
     assert acc["phi_rel_error_window_volume"] <= 0.05
     assert acc["phi_rel_error_removed_volume"] <= 0.15
     # the balance with an exact ψ: the window made to lose the executed M / ρ misses the
-    # volume it really loses by the ceiling figure; on fresh faces hardly at all
+    # volume it really loses by the ceiling figure; on fresh faces by the spill behind the
+    # dig point alone (the window loses M / ρ and that spill, a few per cent)
     from wlplan.models.machine import SOIL_DENSITY
     from wlplan.models.mass_balance import balance_removal
     from wlplan.models.training import relative_error
@@ -143,8 +144,9 @@ def test_shipped_weights_pass_an_accuracy_floor(model):
     missed = relative_error((before - exact).sum((1, 2)) * area, rem_true)
     assert abs(acc["phi_balance_ceiling_rel_error_removed_volume"] - missed) < 0.01
     fresh = d["step"] == 0
-    assert fresh.any() and relative_error(d["mtw"][fresh, 0] / SOIL_DENSITY,
-                                          rem_true[fresh]) < 0.02
+    bucket = d["mtw"][fresh, 0] / SOIL_DENSITY
+    assert fresh.any() and (rem_true[fresh] >= bucket * (1 - 1e-3)).all()
+    assert relative_error(bucket, rem_true[fresh]) < 0.05
 
 
 def test_split_is_by_pile():
@@ -207,8 +209,9 @@ def test_dataset_holds_chained_loadings(tiny_data):
     first = d["a_load"][::5]  # every pose starts from the initial guess
     assert np.allclose(first, [1.0, 0.0, 0.5, 0.5])
     removed = (d["h_phi"] - d["h_phi_after"]).sum((1, 2)) * 0.01
-    # the window holds the dig: at a fresh face it loses what the bucket holds (the spill
-    # stays in it); a deep cut into a dug face can reach past its far edge
-    err = np.abs(removed * 1727.0 - d["mtw"][:, 0]) / np.maximum(d["mtw"][:, 0], 100.0)
-    fresh = err[d["step"] == 0]
-    assert np.median(fresh) < 0.01 and fresh.max() < 0.05 and np.median(err) < 0.15
+    # the window holds the dig: at a fresh face it loses what the bucket holds and the
+    # spill that lands behind the dig point, outside it (a few per cent); a deep cut into
+    # a dug face can reach past its far edge
+    over = (removed * 1727.0 - d["mtw"][:, 0]) / np.maximum(d["mtw"][:, 0], 100.0)
+    fresh = over[d["step"] == 0]
+    assert fresh.min() > -1e-3 and fresh.max() < 0.05 and np.median(np.abs(over)) < 0.15

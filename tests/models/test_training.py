@@ -13,7 +13,7 @@ from wlplan.models.errors import InputError
 from wlplan.models.neural import NeuralWorldModel
 from wlplan.models.training import TrainConfig, load_networks, save, train
 
-SHIPPED_IDENTITY = "neural-df84747aa5460628"
+SHIPPED_IDENTITY = "neural-514f30e1f87dcb2f"
 
 
 @pytest.fixture(scope="module")
@@ -167,6 +167,10 @@ def _break(folder, how):
     elif how == "folder":
         (folder / "psi.pt").unlink()
         (folder / "psi.pt").mkdir()
+    elif how == "other windows":
+        cfg = json.loads((folder / "world_model.json").read_text())
+        cfg["report"]["dataset"]["windows"]["phi"] = [52, 5.2, 0.8]
+        (folder / "world_model.json").write_text(json.dumps(cfg))
 
 
 BROKEN = {"bad json": "world_model.json: not a readable JSON file",
@@ -174,7 +178,8 @@ BROKEN = {"bad json": "world_model.json: not a readable JSON file",
           "unknown key": "world_model.json: not a valid phi config .*extra",
           "swapped": "phi.pt: not a valid phi state dict .*Missing key",
           "nan weights": "psi.pt: holds NaN or inf weights",
-          "folder": "psi.pt: not a valid psi state dict"}
+          "folder": "psi.pt: not a valid psi state dict",
+          "other windows": r"trained on windows .*0\.8.* retrain it with `wlplan train`"}
 
 
 @pytest.mark.parametrize("how", BROKEN)

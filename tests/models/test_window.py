@@ -14,12 +14,14 @@ def test_window_shapes_and_dig_point_location(pile):
     x, y, th = listup(pile)[4]
     w = cutout(pile, (x, y, th), PHI_WINDOW)
     assert w.shape == (52, 52)
-    assert cutout(pile, (x, y, th), PSI_WINDOW).shape == (36, 36)
-    # Behind the dig point is ground, ahead of it the face rises (rows run forward).
-    assert w[:6, 20:32].max() < 0.05
+    w_psi = cutout(pile, (x, y, th), PSI_WINDOW)
+    assert w_psi.shape == (36, 36)
+    # Behind the dig point is ground (ψ's first 6 rows), ahead of it the face rises
+    # (rows run forward).
+    assert w_psi[:4, 12:24].max() < 0.05
     assert w[40:, 20:32].mean() > 1.0
-    # The dig point sits between rows 7 and 8: row 8 is 0.05 m ahead of it.
-    assert abs(w[8, 25] - pile.z[int(round((y + 0.05 - pile.origin[1]) / 0.1)),
+    # The dig point is on Φ's back edge: row 0 is 0.05 m ahead of it.
+    assert abs(w[0, 25] - pile.z[int(round((y + 0.05 - pile.origin[1]) / 0.1)),
                                 int(round((x - pile.origin[0]) / 0.1))]) < 0.08
 
 
