@@ -7,14 +7,17 @@
 (b) the engine on 10 piles × d ∈ {1, 2, 4, 8}, N = 15, as one job graph, with
     1 and 2 workers; the serial time estimated from (a)'s per-prediction cost. Its
     core-ms per computed prediction (the workers' busy seconds, and the job graph
-    × the workers) against the in-process figure of one search (pile 3, d = 4,
-    as bench_floor.py times it) in the same run, and 1 → 2 workers' speed-up of
-    the job graph, each beside the engine-speed issue's goal (printed, not
-    enforced: ≤ ×1.25, ≥ ×1.7), beside the bound the workers' own CPU sets on the
-    latter (2 × one worker's CPU seconds / two workers', for the same predictions:
-    what two cores give with both busy all along). ``--repeat K`` runs (b) K times,
-    1 and 2 workers alternating, and reports each pair's speed-up and the medians:
-    this machine's speed moves by more than these ratios' margins within minutes.
+    × the workers) against the in-process figure of the same searches (each alone,
+    one after another, with the batched evaluator in a fresh process on one core,
+    as bench_floor.py times its searches), and against the same split over two such
+    processes at once, one per core (what the machine itself charges for two busy
+    cores); and 1 → 2 workers' speed-up of the job graph, each beside the
+    engine-speed issue's goal (printed, not enforced: ≤ ×1.25, ≥ ×1.7), beside the
+    bound the workers' own CPU sets on the latter (2 × one worker's CPU seconds / two
+    workers', for the same predictions: what two cores give with both busy all
+    along). ``--repeat K`` runs (b) K times, 1 and 2 workers and the in-process runs
+    alternating, and reports each pair's speed-up and the medians: this machine's
+    speed moves by more than these ratios' margins within minutes.
 Reports wall-clock (end to end, including starting Ray and the workers, and the
 job graph alone), predictions per second, cache hit rate and peak memory: the
 largest proportional set size (PSS) of the driver and every process under it
@@ -206,20 +209,70 @@ def _engine(job_dict, model, workers: int, out: Path, *, own_ray: bool = True) -
             "driver_cpu": summary.get("driver_cpu_s") or 0.0, "sampler_cpu": mem.cpu_s}
 
 
-def _in_process_ms(model, table, *, pile: int, depth: int, horizon: int) -> float:
-    """ms per computed prediction of one tree search in this process (batched evaluator,
-    one torch thread, after a warm-up run): bench_floor.py's in-process figure."""
+def _in_process_child(spec: dict) -> dict:
+    """In a fresh process (``--_in-process``): ``spec``'s searches (``piles`` × ``depths``,
+    tree, N = ``horizon``) one after another, each alone with the batched evaluator and
+    one torch thread, after a warm-up search, pinned to ``core`` where given. Returns
+    their summed wall-clock and CPU seconds and computed predictions."""
+    if spec.get("core") is not None and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {spec["core"]})
+    import cv2
+    import numpy as np
+    import torch
     from wlplan.engine.evaluators import BatchedEvaluator, run
+    from wlplan.engine.loaders import load_model
     from wlplan.engine.search import plan
     from wlplan.models.pile import reference_pile
+    from wlplan.models.vturn_table import VTurnTable
+    from wlplan.models.world_model import OracleWorldModel
 
-    hf = reference_pile(pile)
-    for _ in range(2):  # the first run warms up Numba's kernels and torch
-        ev = BatchedEvaluator(model, table)
-        t0 = time.perf_counter()
-        run(plan(hf, strategy="tree", depth=depth, horizon=horizon), ev)
-        wall = time.perf_counter() - t0
-    return wall / max(ev.counters.computed, 1) * 1e3
+    torch.set_num_threads(1)
+    cv2.setNumThreads(1)
+    model = (OracleWorldModel(actions=np.array([[1.0, 0.0, 0.5, 0.5]]))
+             if spec["model"] == "oracle" else load_model("neural"))
+    table = VTurnTable.open_or_build(progress=False)
+    # warms up Numba's kernels and torch
+    run(plan(reference_pile(spec["piles"][0]), strategy="tree", depth=1, horizon=2),
+        BatchedEvaluator(model, table))
+    wall = cpu = 0.0
+    computed = 0
+    for p in spec["piles"]:
+        hf = reference_pile(p)
+        for d in spec["depths"]:
+            ev = BatchedEvaluator(model, table)
+            t0, c0 = time.perf_counter(), time.process_time()
+            run(plan(hf, strategy="tree", depth=d, horizon=spec["horizon"]), ev)
+            wall += time.perf_counter() - t0
+            cpu += time.process_time() - c0
+            computed += ev.counters.computed
+    return {"wall_s": wall, "cpu_s": cpu, "computed": computed}
+
+
+def _in_process(model: str, piles: list[int], depths: list[int], horizon: int,
+                cores: int) -> dict:
+    """The searches of ``piles`` × ``depths`` in fresh processes (:func:`_in_process_child`):
+    one process on one core (``cores`` = 1), or the piles split over two processes at
+    once, one per core (``cores`` = 2, every other pile each). Returns summed ``wall_s``
+    (core-seconds), ``cpu_s`` and ``computed``."""
+    import json
+    import subprocess
+    import sys
+
+    parts = [piles] if cores == 1 else [piles[0::2], piles[1::2]]
+    procs = [subprocess.Popen(
+        [sys.executable, __file__, "--_in-process", json.dumps(
+            {"model": model, "piles": part, "depths": depths, "horizon": horizon,
+             "core": k if cores > 1 else None})],
+        stdout=subprocess.PIPE, text=True) for k, part in enumerate(parts) if part]
+    out = {"wall_s": 0.0, "cpu_s": 0.0, "computed": 0}
+    for proc in procs:
+        stdout, _ = proc.communicate()
+        if proc.returncode != 0:
+            raise RuntimeError(f"the in-process timing exited {proc.returncode}")
+        got = json.loads(stdout.strip().splitlines()[-1])
+        for k in out:
+            out[k] += got[k]
+    return out
 
 
 def main(argv=None) -> int:
@@ -230,7 +283,13 @@ def main(argv=None) -> int:
                     help="run (b) K times, 1 and 2 workers alternating; medians are reported")
     ap.add_argument("--serial-from", nargs=2, type=float, metavar=("SECONDS", "PREDICTIONS"),
                     help="reuse a serial measurement of (a) instead of timing it again")
+    ap.add_argument("--_in-process", dest="in_process", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.in_process:  # a child of _in_process
+        import json
+
+        print(json.dumps(_in_process_child(json.loads(args.in_process))))
+        return 0
     if args.repeat < 1:
         ap.error(f"--repeat must be at least 1, got {args.repeat}")
 
@@ -288,7 +347,19 @@ def main(argv=None) -> int:
                  "sweep": [{"piles": piles, "strategies": ["tree"], "depths": depths}]}
         print(f"(b) {len(piles)} piles x d in {depths}, N={horizon}: one job graph")
         plans_b, graphs, cpus = {}, {1: [], 2: []}, {1: [], 2: []}
-        for k, workers in ((k, w) for k in range(args.repeat) for w in (1, 2)):
+        alone, pair = [], []  # in-process ms per computed prediction: one core, two at once
+        two_cores = (os.cpu_count() or 1) >= 2 and hasattr(os, "sched_setaffinity")
+        for k, workers in ((k, w) for k in range(args.repeat) for w in (1, 2, 0)):
+            if workers == 0:  # the same searches in process, after each pair of runs
+                for cores, into in ((1, alone), (2, pair)) if two_cores else ((1, alone),):
+                    ip = _in_process(args.model, piles, depths, horizon, cores)
+                    into.append(ip["wall_s"] / max(ip["computed"], 1) * 1e3)
+                    where = ("on one core" if cores == 1 else
+                             "two processes at once (one per core, every other pile each)")
+                    print(f"    in process, the same searches one by one, {where}"
+                          f": {ip['wall_s']:.1f} core-s, CPU {ip['cpu_s']:.1f} s, computed "
+                          f"{ip['computed']} ({into[-1]:.3f} ms each)")
+                continue
             r = _engine(job_b, model, workers, Path(tmp) / f"b{workers}-{k}",
                         own_ray=not args.quick)
             if workers in plans_b and not _same_plans(plans_b[workers], r["plans"]):
@@ -319,15 +390,19 @@ def main(argv=None) -> int:
                   "(Ray's per-call work, the workers' digests, raylet, idle)")
             split = sorted(r["mem_split"].items(), key=lambda kv: -kv[1])
             print("        memory at peak, MB: " + ", ".join(f"{k} {v:.0f}" for k, v in split))
-        ms = _in_process_ms(model, table, pile=3 if not args.quick else 0, depth=depth,
-                            horizon=horizon)
         busy2 = statistics.median(b for b, _ in core_ms[2])
         graph2 = statistics.median(g for _, g in core_ms[2])
-        of = f" (median of {args.repeat} runs)" if args.repeat > 1 else ""
+        ms = statistics.median(alone)
+        of = f" (medians of {args.repeat} runs)" if args.repeat > 1 else ""
         print(f"    core-ms per computed prediction, 2 workers{of}: {busy2:.3f} busy, "
-              f"{graph2:.3f} job graph x 2 cores; in-process (pile "
-              f"{3 if not args.quick else 0}, this run) {ms:.3f}: x{busy2 / ms:.2f} busy, "
-              f"x{graph2 / ms:.2f} job graph (goal <= x1.25)")
+              f"{graph2:.3f} job graph x 2 cores; in process, the same searches one by one "
+              f"on one core {ms:.3f}: x{busy2 / ms:.2f} busy, x{graph2 / ms:.2f} job graph "
+              "(goal <= x1.25)")
+        if pair:
+            ms2 = statistics.median(pair)
+            print(f"        in process on both cores at once {ms2:.3f} (x{ms2 / ms:.2f} of one "
+                  f"core's: the machine's own cost of two busy cores); the engine's busy "
+                  f"figure x{busy2 / ms2:.2f} of it")
         ratios = [one / two for one, two in zip(graphs[1], graphs[2], strict=True)]
         each = (" (each run's pair: " + ", ".join(f"x{x:.2f}" for x in ratios) + ")"
                 if args.repeat > 1 else "")
