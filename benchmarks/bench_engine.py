@@ -390,19 +390,26 @@ def main(argv=None) -> int:
                   "(Ray's per-call work, the workers' digests, raylet, idle)")
             split = sorted(r["mem_split"].items(), key=lambda kv: -kv[1])
             print("        memory at peak, MB: " + ", ".join(f"{k} {v:.0f}" for k, v in split))
+        # Each run's engine figure against the in-process one timed right after it: the
+        # machine's speed drifts by more than these ratios' margins between runs.
         busy2 = statistics.median(b for b, _ in core_ms[2])
         graph2 = statistics.median(g for _, g in core_ms[2])
         ms = statistics.median(alone)
-        of = f" (medians of {args.repeat} runs)" if args.repeat > 1 else ""
-        print(f"    core-ms per computed prediction, 2 workers{of}: {busy2:.3f} busy, "
+        r_busy = [b / a for (b, _), a in zip(core_ms[2], alone, strict=True)]
+        r_graph = [g / a for (_, g), a in zip(core_ms[2], alone, strict=True)]
+        of = (f" (medians of {args.repeat} runs; each run's busy ratio: "
+              + ", ".join(f"x{x:.2f}" for x in r_busy) + ")") if args.repeat > 1 else ""
+        print(f"    core-ms per computed prediction, 2 workers: {busy2:.3f} busy, "
               f"{graph2:.3f} job graph x 2 cores; in process, the same searches one by one "
-              f"on one core {ms:.3f}: x{busy2 / ms:.2f} busy, x{graph2 / ms:.2f} job graph "
-              "(goal <= x1.25)")
+              f"on one core {ms:.3f}: x{statistics.median(r_busy):.2f} busy, "
+              f"x{statistics.median(r_graph):.2f} job graph{of} (goal <= x1.25)")
         if pair:
             ms2 = statistics.median(pair)
-            print(f"        in process on both cores at once {ms2:.3f} (x{ms2 / ms:.2f} of one "
-                  f"core's: the machine's own cost of two busy cores); the engine's busy "
-                  f"figure x{busy2 / ms2:.2f} of it")
+            r_pair = [b / a for (b, _), a in zip(core_ms[2], pair, strict=True)]
+            print(f"        in process on both cores at once {ms2:.3f} (x"
+                  f"{statistics.median(q / a for q, a in zip(pair, alone, strict=True)):.2f} "
+                  "of one core's: the machine's own cost of two busy cores); the engine's "
+                  f"busy figure x{statistics.median(r_pair):.2f} of it")
         ratios = [one / two for one, two in zip(graphs[1], graphs[2], strict=True)]
         each = (" (each run's pair: " + ", ".join(f"x{x:.2f}" for x in ratios) + ")"
                 if args.repeat > 1 else "")
