@@ -265,8 +265,8 @@ def _in_process(model: str, piles: list[int], depths: list[int], horizon: int,
              "core": k if cores > 1 else None})],
         stdout=subprocess.PIPE, text=True) for k, part in enumerate(parts) if part]
     out = {"wall_s": 0.0, "cpu_s": 0.0, "computed": 0}
-    for proc in procs:
-        stdout, _ = proc.communicate()
+    outputs = [proc.communicate()[0] for proc in procs]  # both end before either is read
+    for proc, stdout in zip(procs, outputs, strict=True):
         if proc.returncode != 0:
             raise RuntimeError(f"the in-process timing exited {proc.returncode}")
         got = json.loads(stdout.strip().splitlines()[-1])
