@@ -27,13 +27,13 @@ check). One table on stdout, with ``--json F`` the same as JSON.
 With ``--train`` it trains the world model instead with Φ's window at each of
 ``--backs`` (m behind the dig point; default the shipped 0.0 m, the window that starts
 at the dig point, and 0.8 m, the one that holds the spill), on equal budgets: for each,
-``wlplan dataset --samples N --seed 0`` and ``wlplan train --epochs-phi E`` as the
-shipped pipeline runs them, in a process of its own whose ``models.window.PHI_WINDOW``
-is moved (the same loadings, poses and actions, so the same ψ; only the Φ windows
-differ). Each is then measured on its own test piles (Φ's figures of the model card,
-each against its own window) and, pile-wide, in eval-model's open-loop rollout beside
-the simulator on eight fresh piles (1,000,900–1,000,907, 15 loadings): the mean |Δh|
-over the changed cells and the cumulative removed soil.
+``wlplan dataset --samples N --seed 0`` and ``wlplan train --epochs-phi E --patience
+4``, in a process of its own whose ``models.window.PHI_WINDOW`` is moved (the same
+loadings, poses and actions, so the same ψ; only the Φ windows differ). Each is then
+measured on its own test piles (Φ's figures of the model card, each against its own
+window) and, pile-wide, in eval-model's open-loop rollout beside the simulator on eight
+fresh piles (1,000,900–1,000,907, 15 loadings): the mean |Δh| over the changed cells
+and the cumulative removed soil.
 """
 
 from __future__ import annotations
@@ -153,7 +153,8 @@ def train_one(back: float, samples: int, epochs: int, out: Path) -> dict:
     dataset.generate(data, dataset.DatasetSpec(samples=samples, seed=0), progress=False)
     if not (weights / "world_model.json").exists():  # a rerun keeps what it trained
         training.train(training.TrainConfig(data=str(data), out=str(weights),
-                                            epochs_phi=epochs), log=lambda line: None)
+                                            epochs_phi=epochs, patience=4),
+                       log=lambda line: None)
     torch.set_num_threads(2)
     model = NeuralWorldModel.load(weights)
     acc = training.accuracy(model.phi, model.psi, _test_split(data, weights))

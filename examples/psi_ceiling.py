@@ -40,13 +40,13 @@ whether the outcome is a smooth function of what a window resolves.
 
 With ``--training`` it trains ψ exactly as ``wlplan train`` does (its loss with
 mirroring, Adam with cosine decay, early stopping on the validation piles, the best
-state kept) on one dataset, with the training's settings changed one at a time: the
-shipped ones; decoupled weight decay (AdamW) 0.01 and 0.1; patience 8 with 60
-epochs; batches of 256; a learning rate of 3e-4 with patience 8 and 60 epochs; and
-reports each run's errors on the validation, test and training piles: whether how
-ψ is trained, rather than what it sees, sets its error.
+state kept) on one dataset, with the training's settings changed one at a time from
+Adam, lr 1e-3, batch 64, patience 4 and 30 epochs; decoupled weight decay (AdamW) 0.01
+and 0.1; patience 8 with 60 epochs; batches of 256; a learning rate of 3e-4 with
+patience 8 and 60 epochs; and reports each run's errors on the validation, test and
+training piles: whether how ψ is trained, rather than what it sees, sets its error.
 
-With ``--placement`` it trains ψ as ``--training`` does (the shipped settings) on
+With ``--placement`` it trains ψ as ``--training``'s first row does (patience 4) on
 36×36 windows over 3.6 m placed at six distances along the heading, from 0.8 m
 behind the dig point to 0.8 m ahead of it (the shipped 0.6 m behind among them),
 each cut from the piles at the dataset's own poses, in its row order (the shipped
@@ -231,12 +231,13 @@ def fit(path: Path, window: str, epochs: int, seed: int = 0, share: float = 1.0,
     return out
 
 
-TRAINING = {  # --training: wlplan train's ψ fit with one setting changed (TrainConfig)
-    "the shipped settings (Adam, lr 1e-3, batch 64, patience 4, 30 epochs)": {},
-    "AdamW, weight decay 0.01": {"weight_decay": 0.01},
-    "AdamW, weight decay 0.1": {"weight_decay": 0.1},
+BASE = {"patience": 4}  # the TrainConfig fields every --training row starts from
+TRAINING = {  # --training: wlplan train's ψ fit with one setting changed from BASE
+    "Adam, lr 1e-3, batch 64, patience 4, 30 epochs": BASE,
+    "AdamW, weight decay 0.01": {**BASE, "weight_decay": 0.01},
+    "AdamW, weight decay 0.1": {**BASE, "weight_decay": 0.1},
     "patience 8, 60 epochs": {"patience": 8, "epochs_psi": 60},
-    "batch 256": {"batch": 256},
+    "batch 256": {**BASE, "batch": 256},
     "lr 3e-4, patience 8, 60 epochs": {"lr": 3e-4, "patience": 8, "epochs_psi": 60},
 }
 
@@ -392,7 +393,7 @@ def main(argv=None) -> int:
             jobs = {(f"{back:.1f} m behind the dig point to {3.6 - back:.1f} m ahead" if back > 0
                      else f"{-back:.1f} m ahead of the dig point to {3.6 - back:.1f} m ahead")
                     + (" (shipped)" if back == 0.6 else ""):
-                    ex.submit(fit_as_trained, base, {}, placed / f"{back:+.1f}.npy")
+                    ex.submit(fit_as_trained, base, BASE, placed / f"{back:+.1f}.npy")
                     for back in PLACEMENTS}
             runs = {k: f.result() for k, f in jobs.items()}
         _print_training(runs, args, first="ψ's window, 36×36 over 3.6 m, from")

@@ -45,9 +45,9 @@ class TrainConfig:
     seed: int = 0  # split, initialisation and batch order
     val_fraction: float = 0.1  # of the piles
     test_fraction: float = 0.1  # of the piles
-    epochs_psi: int = 30  # upper bound; early stopping usually ends sooner
+    epochs_psi: int = 30  # epoch bound; patience < bound may stop sooner
     epochs_phi: int = 30
-    patience: int = 4  # epochs without a better validation loss before stopping
+    patience: int = 30  # epochs without a better validation loss before stopping (30: the bound)
     batch: int = 64
     lr: float = 1e-3  # Adam, decayed by cosine to 5 % over the epoch bound
     volume_weight: float = 5.0  # weight of φ's window-volume term against the per-cell term

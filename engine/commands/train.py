@@ -15,9 +15,10 @@ def register(sub) -> None:
                    help="folder for phi.pt, psi.pt, world_model.json, train_log.json "
                         "(replaced whole; refused if it holds other files)")
     p.add_argument("--seed", type=int, default=0, help="split, initialisation, batch order")
-    p.add_argument("--epochs-psi", type=int, default=30, help="upper bound (early stopping)")
-    p.add_argument("--epochs-phi", type=int, default=30, help="upper bound (early stopping)")
-    p.add_argument("--patience", type=int, default=4, help="early-stopping patience, epochs")
+    p.add_argument("--epochs-psi", type=int, default=30, help="epoch bound")
+    p.add_argument("--epochs-phi", type=int, default=30, help="epoch bound")
+    p.add_argument("--patience", type=int, default=30,
+                   help="early-stopping patience, epochs (default 30: train to the epoch bound)")
     p.add_argument("--batch", type=int, default=64)
     p.add_argument("--lr", type=finite_float, default=1e-3, help="Adam learning rate")
     p.add_argument("--threads", type=int, default=2, help="torch threads")

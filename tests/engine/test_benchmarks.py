@@ -227,8 +227,9 @@ def test_psi_ceiling_reach_sees_the_datasets_loadings_through_another_window(tmp
 
 
 def test_psi_ceiling_training_fits_psi_as_wlplan_train_does(tmp_path):
-    """psi_ceiling --training: each row is wlplan train's ψ fit (the shipped settings give
-    the very ψ training.train fits on the same data and seed), with one setting changed."""
+    """psi_ceiling --training: each row is wlplan train's ψ fit (the first row's settings
+    give the very ψ training.train fits on the same data, seed and patience), with one
+    setting changed."""
     import json
 
     import torch
@@ -244,11 +245,11 @@ def test_psi_ceiling_training_fits_psi_as_wlplan_train_does(tmp_path):
     for run in runs.values():
         assert set(run) >= {"val", "test", "train", "epochs"} and run["epochs"] >= 1
         assert all(0 <= run[s]["all"][q] < 10 for s in ("val", "test", "train") for q in "MTW")
-    # the shipped row is wlplan train's own ψ: the same best validation loss
+    # the first row is wlplan train's own ψ at patience 4: the same best validation loss
     torch.set_num_threads(1)
     report = training.train(training.TrainConfig(
         data=str(tmp_path / "shipped-150.zarr"), out=str(tmp_path / "w"), threads=1,
-        epochs_phi=1), log=lambda line: None)
+        epochs_phi=1, patience=4), log=lambda line: None)
     shipped = next(iter(runs.values()))
     assert abs(shipped["best_val_loss"] - report["fit"]["psi"]["best_val_loss"]) < 1e-6
 

@@ -13,7 +13,7 @@ from wlplan.models.errors import InputError
 from wlplan.models.neural import NeuralWorldModel
 from wlplan.models.training import TrainConfig, load_networks, save, train
 
-SHIPPED_IDENTITY = "neural-514f30e1f87dcb2f"
+SHIPPED_IDENTITY = "neural-8cd675b1474e0f73"
 
 
 @pytest.fixture(scope="module")
