@@ -42,3 +42,33 @@ def test_pile_range_parsing():
     with pytest.raises(ValueError):
         mod._piles("a-b")
     assert np.array_equal(mod._piles("10-12"), [10, 11, 12])
+
+
+def test_plan_replay_reproduces_a_plan_and_its_first_prediction(tmp_path, capsys):
+    """plan_replay: replayed in the simulator, a plan's masses are its recorded executed
+    ones, and before the first loading both piles are the initial one, so ψ on each gives
+    the plan's own first prediction; a missing record is a one-line error."""
+    import json
+
+    from tests.cli import wlplan_process
+
+    r = wlplan_process("plan", "--seed", "0", "--strategy", "greedy", "--cycles", "2",
+                       "--out", tmp_path / "plan")
+    assert r.returncode == 0, r.stderr
+    results = tmp_path / "plan" / "results.json"
+    record = json.loads(results.read_text())
+    mod = _example("plan_replay")
+    from wlplan.models.neural import NeuralWorldModel
+
+    rows = mod.replay(record, NeuralWorldModel.load())
+    assert [row["cycle"] for row in rows] == [1, 2]
+    for row, cycle in zip(rows, record["cycles"], strict=True):
+        assert row["executed"] == pytest.approx(cycle["executed"]["load"]["M_kg"], rel=1e-6)
+    first = rows[0]
+    assert first["psi_on_sim"] == pytest.approx(first["psi_on_phi"], rel=1e-5)
+    assert first["psi_on_sim"] == pytest.approx(first["planned"], rel=1e-4)
+    assert first["volume_sim"] == pytest.approx(first["volume_phi"])
+    assert mod.main([str(results), "--all"]) == 0
+    out = capsys.readouterr().out
+    assert "check: the replayed masses equal the recorded executed ones: True" in out
+    assert mod.main([str(tmp_path / "missing.json")]) == 2
