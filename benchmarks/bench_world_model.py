@@ -138,6 +138,12 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(1)
     hs, poses = _candidates(n1, piles, rng)
     a = rng.uniform(0, 1, (n1, 4))
+    if other:  # an expansion's repose cost follows the area it changes
+        area = [np.mean([np.count_nonzero(np.abs(k.z - h.z) > 0.01) * h.cell ** 2
+                         for k, h in zip(m.expand(hs, poses, a), hs, strict=True)])
+                for m in (model, other)]
+        print(f"area an expansion changes by more than 1 cm, mean over {n1} candidates: "
+              f"{area[0]:.2f} m² against {other.identity}'s {area[1]:.2f} m²")
     batched = model.plan_loads(hs, poses)
     single = [model.plan_loads([h], p[None]) for h, p in zip(hs, poses, strict=True)]
     ok_plan = (np.allclose(batched.a_load, np.vstack([s.a_load for s in single]), atol=1e-5)

@@ -38,7 +38,7 @@ def replay(record: dict, model) -> list[dict]:
 
     pile = record["scenario"]["pile"]
     if pile.get("seed") is None:
-        raise SystemExit(f"error: {record['pile']}: replays only piles given by seed")
+        raise ValueError(f"{record['pile']}: replays only piles given by seed")
     real = expected = reference_pile(int(pile["seed"]))
     rows = []
     for c in record["cycles"]:
@@ -66,17 +66,32 @@ def main(argv=None) -> int:
     ap.add_argument("--all", action="store_true", help=f"every cycle, not the last {LAST}")
     args = ap.parse_args(argv)
     import torch
+    from wlplan.models.errors import InputError
     from wlplan.models.neural import NeuralWorldModel
 
     torch.set_num_threads(1)
-    model = NeuralWorldModel.load(args.weights)
+    records = []
+    try:  # every input read before anything is printed
+        model = NeuralWorldModel.load(args.weights)
+        for path in args.results:
+            try:
+                record = json.loads(path.read_text())
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path}: not JSON ({e})") from None
+            if not isinstance(record, dict) or "cycles" not in record:
+                raise ValueError(f"{path}: not a search's results.json")
+            records.append((path, record))
+    except (OSError, ValueError, KeyError, InputError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     print(f"model {model.identity}")
     ok = True
-    for path in args.results:
-        if not path.is_file():
-            print(f"error: {path}: no such results.json", file=sys.stderr)
+    for path, record in records:
+        try:
+            rows = replay(record, model)
+        except (ValueError, KeyError) as e:
+            print(f"error: {path}: {e}", file=sys.stderr)
             return 2
-        rows = replay(json.loads(path.read_text()), model)
         print(f"{path}: cycle, executed, ψ on the simulator's pile, ψ on Φ's pile "
               "(the plan's prediction), soil volume of both piles")
         for r in rows if args.all else rows[-LAST:]:

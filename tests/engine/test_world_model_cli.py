@@ -74,11 +74,17 @@ def test_bad_input_is_one_line_exit_2(args, message, tmp_path):
 
 def test_world_model_benchmark_runs(tmp_path):
     r = subprocess.run(
-        [sys.executable, os.path.join(ROOT, "benchmarks", "bench_world_model.py"), "--tiny"],
+        [sys.executable, os.path.join(ROOT, "benchmarks", "bench_world_model.py"), "--tiny",
+         "--compare", os.path.join(ROOT, "models", "weights")],
         capture_output=True, text=True, timeout=300, cwd=tmp_path,
     )
     assert r.returncode == 0, r.stderr
     assert "ms/candidate" in r.stdout
+    # the same model on both sides changes the same area
+    area = [line for line in r.stdout.splitlines() if line.startswith("area an expansion")]
+    assert len(area) == 1
+    a, b = (float(w) for w in area[0].replace("m²", " ").split() if w[0].isdigit() and "." in w)
+    assert a == b > 0
     assert "check: batched == one at a time (actions, costs to 1e-5): True; phi batched" \
         " == one at a time (heights to 1e-5 m): True" in r.stdout
 
